@@ -8,6 +8,8 @@ coarsest knot spacing is one beat):
    over channels plus residual evaluation with the fitted ``BSpline``.
 2. Value and first derivative of the level-2 layer at the 21,600 parameters,
    against ``BSpline(t, c, 3)(u)`` and ``(u, nu=1)`` with batched coefficients.
+   The time numpy takes just to fill the two outputs is printed as the floor:
+   no evaluator can write them faster on the machine.
 3. The same fit on 30 min of motion (216,000 samples), and the peak extra memory
    of ``fit_hierarchy`` in a fresh subprocess, relative to the bytes of ``y``.
 
@@ -180,7 +182,9 @@ def fit_rows(label: str, m: int, repeats: tuple[int, int]) -> Row:
     return Row(label, t_r, t_s, FIT_TARGET)
 
 
-def eval_rows(repeats: int) -> list[Row]:
+def eval_rows(repeats: int) -> tuple[list[Row], float]:
+    """The two evaluation rows, and the time [s] numpy takes only to fill the
+    two outputs: no evaluator can write them faster on this machine."""
     u, y = make_motion(SAMPLES_PER_BEAT * 360)
     layer = retempo.fit_hierarchy(u, y, levels=LEVELS, spacing=SPACING).layers[2]
     t = scipy_knots(layer.origin, layer.spacing, layer.n_intervals)
@@ -195,10 +199,12 @@ def eval_rows(repeats: int) -> list[Row]:
     t_s = timeit(lambda: (spl(u), spl(u, nu=1)), repeats)
     t_r = timeit(lambda: (layer(u), layer(u, nu=1)), repeats)
     t_o = timeit(lambda: (layer(u, out=out0), layer(u, nu=1, out=out1)), repeats)
-    return [
+    t_fill = timeit(lambda: (out0.fill(0.0), out1.fill(1.0)), repeats)
+    rows = [
         Row("eval value+d1, 21,600 x 30", t_r, t_s, EVAL_TARGET),
         Row("eval value+d1, out= buffers", t_o, t_s, EVAL_TARGET),
     ]
+    return rows, t_fill
 
 
 MEMORY_SCRIPT = textwrap.dedent(
@@ -264,7 +270,8 @@ def main(argv: list[str] | None = None) -> int:
     environment()
 
     rows = [fit_rows("fit 5 levels, 21,600 x 30", 21_600, (5, 3) if q else (30, 10))]
-    rows += eval_rows(10 if q else 50)
+    ev, t_fill = eval_rows(10 if q else 50)
+    rows += ev
     rows.append(fit_rows("fit 5 levels, 216,000 x 30", 216_000, (2, 1) if q else (7, 3)))
 
     mem = {which: peak_memory(216_000, which) for which in ("retempo", "scipy")}
@@ -288,6 +295,12 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  (memory ratio = retempo peak extra RSS / y bytes = {ours['input_bytes'] / 1e6:.1f} MB; "
         f"scipy pipeline: {mem['scipy']['ratio']:.2f}x; VmHWM reset: {ours['reset']})"
+    )
+    t_scipy = ev[0].scipy_s
+    print(
+        f"  (eval floor: numpy fills the two outputs ({2 * 21_600 * CHANNELS * 8 / 1e6:.1f} MB) "
+        f"in {t_fill * 1e3:.2f} ms, so no evaluator can beat scipy by more than "
+        f"{t_scipy / t_fill:.1f}x here)"
     )
     print(f"\ntotal bench time {time.perf_counter() - start:.1f} s")
     return 0

@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+import retempo.perform
 from retempo import JointLimits, JointTrajectory
 from retempo.examples import synthetic_dance
 from retempo.perform import Performer
@@ -66,6 +67,28 @@ def run(performer: Performer, heard: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return np.array(command_ns) / 1e3, np.array(push_ns) / 1e3
 
 
+def kernel_times(performer: Performer, heard: np.ndarray) -> np.ndarray:
+    """Wall time [us] of each call of the re-plan kernel in a second run: how
+    much of ``push_beat`` the Rust kernel is, and how much Python around it."""
+    core = retempo.perform._core
+    kernel = core.scale_layers
+    times: list[int] = []
+
+    def timed(*args: object) -> object:
+        t0 = time.perf_counter_ns()
+        try:
+            return kernel(*args)
+        finally:
+            times.append(time.perf_counter_ns() - t0)
+
+    core.scale_layers = timed
+    try:
+        run(performer, heard)
+    finally:
+        core.scale_layers = kernel
+    return np.array(times) / 1e3
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="16 beats instead of 64")
@@ -73,6 +96,7 @@ def main() -> None:
     performer, heard = build(16 if args.quick else 64)
     run(performer, heard)  # warm-up
     cmd, push = run(performer, heard)
+    kernel = kernel_times(performer, heard)
     replans = sum(1 for e in performer.log if e["kind"] == "replan")
     adjust = sum(1 for e in performer.log if e["kind"] == "adjustment")
     print(f"30 joints, {heard.size} heard beats, {cmd.size} commands at {performer.rate:g} Hz")
@@ -84,6 +108,10 @@ def main() -> None:
             f"{name:>11}: p50 {p50:8.1f} us  p99 {p99:8.1f} us  max {mx:8.1f} us"
             f"  ({ok} the {target:g} us p99 target)"
         )
+    print(
+        f"  of which the Rust re-plan kernel (one call per plan): p50 "
+        f"{np.percentile(kernel, 50):8.1f} us  p99 {np.percentile(kernel, 99):8.1f} us"
+    )
 
 
 if __name__ == "__main__":
