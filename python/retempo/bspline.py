@@ -82,6 +82,17 @@ class UniformBSpline:
         self._spacing = positive_scalar("spacing", spacing)
         self._origin = finite_scalar("origin", origin)
 
+    @classmethod
+    def _from_core(cls, c: FloatArray, spacing: float, origin: float) -> UniformBSpline:
+        """Wraps coefficients the core computed from validated arguments: they
+        are finite and shaped already, so the pass that checks them is skipped."""
+        self = cls.__new__(cls)
+        c.setflags(write=False)
+        self._c = c
+        self._spacing = float(spacing)
+        self._origin = float(origin)
+        return self
+
     @property
     def coefficients(self) -> FloatArray:
         """Control points, shape ``(n_intervals + 3, channels)`` (read-only)."""
@@ -132,7 +143,7 @@ class UniformBSpline:
     def refine(self) -> UniformBSpline:
         """The same curve on knots of half the spacing (exact dyadic refinement)."""
         fine = _core.refine(self._c, self._origin, self._spacing)
-        return UniformBSpline(fine, self._spacing / 2, self._origin)
+        return UniformBSpline._from_core(fine, self._spacing / 2, self._origin)
 
     def __repr__(self) -> str:
         lo, hi = self.domain
@@ -268,7 +279,8 @@ def _prepare(
         raise RetempoError(f"y: has {yy.shape[0]} rows but u has {uu.shape[0]} samples")
     if yy.shape[1] == 0:
         raise RetempoError("y: must have at least one channel")
-    check_finite("y", yy)
+    # y's finiteness is proven by the core from the fitted coefficients, which
+    # saves a pass over the samples; it names the first bad element as here.
     h = positive_scalar("spacing", spacing)
     if origin is None:
         o = math.floor(float(uu.min()) / h) * h
@@ -354,7 +366,7 @@ def fit(
     uu, yy, h, o, n, w, z = _prepare(u, y, spacing, origin, n_intervals, weights, zero_velocity_at)
     pa, pv = _pins(pin_at, pin_values, yy.shape[1])
     c = _core.fit(uu, yy, o, h, n, w, z, pa, pv)
-    return UniformBSpline(c, h, o)
+    return UniformBSpline._from_core(c, h, o)
 
 
 def fit_hierarchy(
@@ -400,7 +412,7 @@ def fit_hierarchy(
     coefs, res = _core.fit_hierarchy(
         uu, yy, o, h, n, int(levels), w, z, pa, pv, va, residual=bool(residual)
     )
-    layers = [UniformBSpline(c, h / 2**k, o) for k, c in enumerate(coefs)]
+    layers = [UniformBSpline._from_core(c, h / 2**k, o) for k, c in enumerate(coefs)]
     return Hierarchy(layers, res)
 
 

@@ -214,6 +214,16 @@ impl EvalPlan {
     }
 }
 
+/// The basis (for `nu = 0` times 6, see [`basis6`]) at `t` in [0, 1].
+#[inline(always)]
+fn basis_at(nu: u32, t: f64) -> [f64; 4] {
+    if nu == 0 {
+        basis6(t)
+    } else {
+        basis(t, nu)
+    }
+}
+
 /// Longest run of consecutive samples evaluated from one set of registers.
 const RUN: usize = 32;
 
@@ -246,57 +256,71 @@ fn eval_kernel(
 ) -> Option<usize> {
     let fma = target_cfg_f!(target_feature = "fma");
     let nf = plan.n as f64;
-    let place = |uk: f64| -> Option<(usize, [f64; 4])> {
-        let x = (uk - plan.origin) * plan.inv;
-        if !(x >= -plan.slack && x <= nf + plan.slack) {
-            return None;
-        }
-        let (i, t) = cell(x, plan.n);
-        let b = if plan.nu == 0 {
-            basis6(t)
-        } else {
-            basis(t, plan.nu)
-        };
-        Some((i, b.map(|v| v * plan.scale)))
-    };
-    let mut bases = [[0.0; 4]; RUN];
-    let mut k = 0;
-    while k < u.len() {
-        let Some((i, b)) = place(u[k]) else {
-            return Some(k);
-        };
-        bases[0] = b;
-        let mut len = 1;
-        while len < RUN && k + len < u.len() {
-            match place(u[k + len]) {
-                Some((i2, b2)) if i2 == i => {
-                    bases[len] = b2;
-                    len += 1;
-                }
-                _ => break,
+    let (lo, hi) = (-plan.slack, nf + plan.slack);
+    let last = nf - 1.0;
+    // Bases of a chunk of samples, one array per basis function, so that the
+    // placement loop vectorises over samples.
+    let mut bs = [[0.0; RUN]; 4];
+    let mut cells = [0.0; RUN];
+    let mut k0 = 0;
+    while k0 < u.len() {
+        let n = (u.len() - k0).min(RUN);
+        let chunk = &u[k0..k0 + n];
+        let mut inside = true;
+        for (q, &uk) in chunk.iter().enumerate() {
+            let x = (uk - plan.origin) * plan.inv;
+            inside &= x >= lo && x <= hi;
+            // cell(): the last interval is closed, slack clamps onto the ends.
+            let xc = x.max(0.0).min(nf);
+            let i = xc.floor().min(last);
+            cells[q] = i;
+            let b = basis_at(plan.nu, xc - i);
+            for r in 0..4 {
+                bs[r][q] = b[r] * plan.scale;
             }
         }
-        let rows = &c[i * ch..(i + 4) * ch];
-        let dst = &mut out[k * ch..(k + len) * ch];
-        let mode = match mode {
-            Mode::SubFrom(y) => Mode::SubFrom(&y[k * ch..(k + len) * ch]),
-            m => m,
-        };
-        let run = &bases[..len];
-        let mut j = 0;
-        while j + 8 <= ch {
-            run_block::<8>(fma, run, rows, ch, j, mode, dst);
-            j += 8;
+        if !inside {
+            let bad = chunk.iter().position(|&uk| {
+                let x = (uk - plan.origin) * plan.inv;
+                !(x >= lo && x <= hi)
+            });
+            return bad.map(|q| k0 + q);
         }
-        while j + 4 <= ch {
-            run_block::<4>(fma, run, rows, ch, j, mode, dst);
-            j += 4;
+        let mut q = 0;
+        while q < n {
+            let ci = cells[q];
+            let mut e = q + 1;
+            while e < n && cells[e] == ci {
+                e += 1;
+            }
+            let i = ci as usize;
+            let (k, len) = (k0 + q, e - q);
+            let rows = &c[i * ch..(i + 4) * ch];
+            let dst = &mut out[k * ch..(k + len) * ch];
+            let mode = match mode {
+                Mode::SubFrom(y) => Mode::SubFrom(&y[k * ch..(k + len) * ch]),
+                m => m,
+            };
+            let run = [&bs[0][q..e], &bs[1][q..e], &bs[2][q..e], &bs[3][q..e]];
+            let mut j = 0;
+            while j + 8 <= ch {
+                run_block::<8>(fma, run, rows, ch, j, mode, dst);
+                j += 8;
+            }
+            while j + 4 <= ch {
+                run_block::<4>(fma, run, rows, ch, j, mode, dst);
+                j += 4;
+            }
+            while j + 2 <= ch {
+                run_block::<2>(fma, run, rows, ch, j, mode, dst);
+                j += 2;
+            }
+            if j < ch {
+                run_block::<1>(fma, run, rows, ch, j, mode, dst);
+            }
+            q = e;
         }
-        while j < ch {
-            run_block::<1>(fma, run, rows, ch, j, mode, dst);
-            j += 1;
-        }
-        k += len;
+        k0 += n;
     }
     None
 }
@@ -305,7 +329,7 @@ fn eval_kernel(
 #[inline(always)]
 fn run_block<const L: usize>(
     fma: bool,
-    run: &[[f64; 4]],
+    run: [&[f64]; 4],
     rows: &[f64],
     ch: usize,
     j: usize,
@@ -322,7 +346,8 @@ fn run_block<const L: usize>(
         Mode::Add(w) => Some(w[j..j + L].try_into().expect("L lanes")),
         _ => None,
     };
-    for (s, b) in run.iter().enumerate() {
+    for s in 0..run[0].len() {
+        let b = [run[0][s], run[1][s], run[2][s], run[3][s]];
         let o: &mut [f64; L] = (&mut dst[s * ch + j..s * ch + j + L])
             .try_into()
             .expect("L lanes");

@@ -13,6 +13,14 @@ pub enum CoreError {
         index: usize,
         value: f64,
     },
+    /// An element of a `(rows, columns)` array is NaN or infinite.
+    #[error("{arg}[{row}, {col}] is not finite ({value})")]
+    NotFiniteAt {
+        arg: &'static str,
+        row: usize,
+        col: usize,
+        value: f64,
+    },
     /// A parameter lies outside the spline's domain.
     #[error("{arg}[{index}] = {value} is outside the domain [{lo}, {hi}]")]
     OutOfDomain {

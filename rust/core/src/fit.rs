@@ -50,6 +50,8 @@ pub struct Samples<'a> {
     pub pin_values: &'a [f64],
     /// Parameters where every layer but layer 0 must vanish (layer 0 free).
     pub vanish_at: &'a [f64],
+    /// Whether `y` still has to be proven finite: see [`Samples::deferred`].
+    y_unchecked: bool,
 }
 
 impl<'a> Samples<'a> {
@@ -66,15 +68,35 @@ impl<'a> Samples<'a> {
         if channels == 0 {
             return Err(invalid("y", "must have at least one channel"));
         }
+        let s = Self::deferred(u, y, channels, weights, zero_velocity_at)?;
+        if let Some(k) = first_non_finite(y) {
+            return Err(s.non_finite_y(k));
+        }
+        Ok(Self {
+            y_unchecked: false,
+            ..s
+        })
+    }
+
+    /// [`Samples::new`] without the pass over `y` that proves it finite: the
+    /// fits check their results instead (a NaN or infinity in `y` reaches
+    /// every coefficient after it, since each sample adds `b y` with `b`
+    /// finite, even a zero weight) and only then look for the culprit.
+    pub fn deferred(
+        u: &'a [f64],
+        y: &'a [f64],
+        channels: usize,
+        weights: Option<&'a [f64]>,
+        zero_velocity_at: &'a [f64],
+    ) -> Result<Self> {
+        if u.is_empty() {
+            return Err(invalid("u", "must contain at least one sample"));
+        }
+        if channels == 0 {
+            return Err(invalid("y", "must have at least one channel"));
+        }
         check_finite("u", u)?;
         check_len("y", y.len(), u.len() * channels)?;
-        if let Some(row) = first_non_finite(y) {
-            return Err(CoreError::NotFinite {
-                arg: "y",
-                index: row / channels,
-                value: y[row],
-            });
-        }
         if let Some(w) = weights {
             check_len("weights", w.len(), u.len())?;
             check_finite("weights", w)?;
@@ -99,7 +121,32 @@ impl<'a> Samples<'a> {
             pin_at: &[],
             pin_values: &[],
             vanish_at: &[],
+            y_unchecked: true,
         })
+    }
+
+    fn non_finite_y(&self, k: usize) -> CoreError {
+        CoreError::NotFiniteAt {
+            arg: "y",
+            row: k / self.channels,
+            col: k % self.channels,
+            value: self.y[k],
+        }
+    }
+
+    /// For deferred samples, the error of a fit of `values` (`s.y` or a
+    /// residual of it) whose result `fitted` is not finite.
+    fn check_fitted(&self, values: &[f64], fitted: &[f64]) -> Result<()> {
+        if !self.y_unchecked || first_non_finite(fitted).is_none() {
+            return Ok(());
+        }
+        match first_non_finite(values) {
+            Some(k) => Err(self.non_finite_y(k)),
+            None => Err(invalid(
+                "y",
+                "values too large: the fit overflows to infinity",
+            )),
+        }
     }
 
     /// The same samples with exact value constraints: layer 0 equals
@@ -162,6 +209,7 @@ pub fn fit_values(grid: &Grid, s: &Samples, values: &[f64]) -> Result<Vec<f64>> 
     if let Some(pj) = Projector::new(grid, &chol, s, 0)? {
         pj.apply(&mut rhs, ch, Some(Targets::all(s)));
     }
+    s.check_fitted(values, &rhs)?;
     Ok(rhs)
 }
 
@@ -263,65 +311,74 @@ fn accumulate_rhs(
     rhs: &mut [f64],
 ) {
     let fma = target_cfg_f!(target_feature = "fma");
-    // Runs of consecutive samples in one knot interval: their weighted bases
-    // first, then per block of channels the four rhs rows stay in registers
-    // for the whole run (same summation order as sample by sample).
-    let mut wbs = [[0.0; 4]; RUN];
-    let mut ks = [0usize; RUN];
-    let mut k = 0;
-    while k < u.len() {
-        let mut i = usize::MAX;
-        let mut len = 0;
-        while k < u.len() && len < RUN {
-            let w = weights.map_or(1.0, |w| w[k]);
-            if w == 0.0 {
-                k += 1;
-                continue;
+    // Per chunk of samples their cells and weighted bases (one array per basis
+    // function, so the loop vectorises over samples), then per run of samples
+    // in one knot interval and block of channels the four rhs rows stay in
+    // registers (same summation order as sample by sample). Zero-weight
+    // samples add exact zeros (y is finite).
+    let nf = at.n as f64;
+    let last = nf - 1.0;
+    let mut wbs = [[0.0; RUN]; 4];
+    let mut cells = [0.0; RUN];
+    let mut k0 = 0;
+    while k0 < u.len() {
+        let n = (u.len() - k0).min(RUN);
+        for q in 0..n {
+            let w = weights.map_or(1.0, |w| w[k0 + q]) * (1.0 / 6.0);
+            let x = ((u[k0 + q] - at.origin) * at.inv).max(0.0).min(nf);
+            let i = x.floor().min(last);
+            cells[q] = i;
+            let b = basis6(x - i);
+            for r in 0..4 {
+                wbs[r][q] = b[r] * w;
             }
-            let (ik, t) = cell((u[k] - at.origin) * at.inv, at.n);
-            if len > 0 && ik != i {
-                break;
+        }
+        let mut q = 0;
+        while q < n {
+            let ci = cells[q];
+            let mut e = q + 1;
+            while e < n && cells[e] == ci {
+                e += 1;
             }
-            i = ik;
-            wbs[len] = basis6(t).map(|v| v * (w * (1.0 / 6.0)));
-            ks[len] = k;
-            len += 1;
-            k += 1;
+            let i = ci as usize;
+            let run = Run {
+                wbs: [&wbs[0][q..e], &wbs[1][q..e], &wbs[2][q..e], &wbs[3][q..e]],
+                k: k0 + q,
+                y,
+                stride,
+                c0,
+            };
+            let o = &mut rhs[i * width..(i + 4) * width];
+            let mut j = 0;
+            while j + 8 <= cw {
+                run.add::<8>(fma, j, width, o);
+                j += 8;
+            }
+            while j + 4 <= cw {
+                run.add::<4>(fma, j, width, o);
+                j += 4;
+            }
+            while j + 2 <= cw {
+                run.add::<2>(fma, j, width, o);
+                j += 2;
+            }
+            if j < cw {
+                run.add::<1>(fma, j, width, o);
+            }
+            q = e;
         }
-        if len == 0 {
-            continue;
-        }
-        let run = Run {
-            wbs: &wbs[..len],
-            ks: &ks[..len],
-            y,
-            stride,
-            c0,
-        };
-        let o = &mut rhs[i * width..(i + 4) * width];
-        let mut j = 0;
-        while j + 8 <= cw {
-            run.add::<8>(fma, j, width, o);
-            j += 8;
-        }
-        while j + 4 <= cw {
-            run.add::<4>(fma, j, width, o);
-            j += 4;
-        }
-        while j < cw {
-            run.add::<1>(fma, j, width, o);
-            j += 1;
-        }
+        k0 += n;
     }
 }
 
 /// Longest run of samples accumulated from one set of registers.
 const RUN: usize = 32;
 
-/// Samples sharing a knot interval, with their weighted bases.
+/// Consecutive samples `k..k + len` sharing a knot interval, with their
+/// weighted bases.
 struct Run<'a> {
-    wbs: &'a [[f64; 4]],
-    ks: &'a [usize],
+    wbs: [&'a [f64]; 4],
+    k: usize,
     y: &'a [f64],
     stride: usize,
     c0: usize,
@@ -337,8 +394,14 @@ impl Run<'_> {
                 .expect("L lanes")
         };
         let mut acc = [get(o, 0), get(o, 1), get(o, 2), get(o, 3)];
-        for (wb, &k) in self.wbs.iter().zip(self.ks) {
-            let base = k * self.stride + self.c0 + j;
+        for s in 0..self.wbs[0].len() {
+            let wb = [
+                self.wbs[0][s],
+                self.wbs[1][s],
+                self.wbs[2][s],
+                self.wbs[3][s],
+            ];
+            let base = (self.k + s) * self.stride + self.c0 + j;
             let yv: &[f64; L] = self.y[base..base + L].try_into().expect("L lanes");
             for r in 0..4 {
                 for l in 0..L {
@@ -1158,6 +1221,8 @@ pub fn fit_hierarchy_into(
         blayers.into_iter().for_each(pool::give);
         pool::give(btotal);
     }
+    // Every layer is refined into `total`, so it is finite iff they all are.
+    s.check_fitted(s.y, &total)?;
     if let Some(r) = residual {
         // `total` is the sum of all layers on the finest grid.
         // Slack of the coarsest grid, which every parameter was checked against.
@@ -1446,9 +1511,10 @@ mod tests {
         let err = Samples::new(&[0.0, 1.0], &[0.0, f64::NAN], 1, None, &[]).unwrap_err();
         assert!(matches!(
             err,
-            CoreError::NotFinite {
+            CoreError::NotFiniteAt {
                 arg: "y",
-                index: 1,
+                row: 1,
+                col: 0,
                 ..
             }
         ));

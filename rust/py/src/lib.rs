@@ -198,7 +198,8 @@ fn samples<'a>(
     zero_velocity_at: &'a [f64],
     pins: Option<(&'a [f64], &'a [f64])>,
 ) -> PyResult<Samples<'a>> {
-    let s = Samples::new(u, y, ch, weights, zero_velocity_at).map_err(to_py)?;
+    // The fits prove y finite from their results (see Samples::deferred).
+    let s = Samples::deferred(u, y, ch, weights, zero_velocity_at).map_err(to_py)?;
     match pins {
         Some((at, values)) => s.with_pins(at, values).map_err(to_py),
         None => Ok(s),
