@@ -16,6 +16,7 @@ use multiversion::target::target_cfg_f;
 pub const W: usize = 4;
 
 impl Band {
+    #[cfg(test)]
     pub fn zeros(n: usize) -> Self {
         Self {
             n,

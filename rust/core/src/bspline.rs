@@ -142,13 +142,15 @@ pub(crate) fn madd(fma: bool, a: f64, b: f64, c: f64) -> f64 {
     }
 }
 
-/// Interval and local parameter of `x` (in knot units, already checked to be
-/// within the slack of `[0, n]`); truncation is floor once `x >= 0`.
+/// Interval and local parameter of `x` (in knot units, within the slack of
+/// `[0, n]`; the slack clamps onto the ends, the last interval is closed).
+/// The interval is returned as a float so that loops placing many samples
+/// vectorise.
 #[inline(always)]
-pub(crate) fn cell(x: f64, n: usize) -> (usize, f64) {
-    let x = x.clamp(0.0, n as f64);
-    let i = (x as usize).min(n - 1);
-    (i, x - i as f64)
+pub(crate) fn cell(x: f64, n: f64) -> (f64, f64) {
+    let x = x.max(0.0).min(n);
+    let i = x.floor().min(n - 1.0);
+    (i, x - i)
 }
 
 /// Work (samples x channels) above which the sample loops split over two threads.
@@ -214,18 +216,95 @@ impl EvalPlan {
     }
 }
 
-/// The basis (for `nu = 0` times 6, see [`basis6`]) at `t` in [0, 1].
-#[inline(always)]
-fn basis_at(nu: u32, t: f64) -> [f64; 4] {
-    if nu == 0 {
-        basis6(t)
-    } else {
-        basis(t, nu)
-    }
+/// Samples placed on a grid a chunk at a time: each one's interval (as a
+/// float) and basis values, one array per basis function. Every loop has a
+/// fixed trip count over plain arrays, so it vectorises over samples; the
+/// kernels then walk the runs of samples that share an interval.
+pub(crate) struct Chunk {
+    pub cells: [f64; CHUNK],
+    pub b: [[f64; CHUNK]; 4],
+    t: [f64; CHUNK],
 }
 
-/// Longest run of consecutive samples evaluated from one set of registers.
-const RUN: usize = 32;
+/// Samples per [`Chunk`], and so the longest run a kernel keeps in registers.
+pub(crate) const CHUNK: usize = 32;
+
+impl Chunk {
+    pub fn new() -> Self {
+        Self {
+            cells: [0.0; CHUNK],
+            b: [[0.0; CHUNK]; 4],
+            t: [0.0; CHUNK],
+        }
+    }
+
+    /// Places `u` (at most [`CHUNK`] samples) at `x = (u - origin) * inv` on
+    /// `n` intervals with the `nu`-th derivative basis times `scale`; entries
+    /// past `u.len()` are stale. Returns whether every `x` is in `[lo, hi]`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub fn place(
+        &mut self,
+        u: &[f64],
+        origin: f64,
+        inv: f64,
+        n: f64,
+        (lo, hi): (f64, f64),
+        nu: u32,
+        scale: f64,
+    ) -> bool {
+        let mut inside = true;
+        for ((&uk, c), t) in u.iter().zip(&mut self.cells).zip(&mut self.t) {
+            let x = (uk - origin) * inv;
+            inside &= (x >= lo) & (x <= hi);
+            (*c, *t) = cell(x, n);
+        }
+        match nu {
+            0 => self.bases(scale, basis6),
+            1 => self.bases(scale, |t| basis(t, 1)),
+            2 => self.bases(scale, |t| basis(t, 2)),
+            _ => self.bases(scale, |t| basis(t, nu)),
+        }
+        inside
+    }
+
+    #[inline(always)]
+    fn bases(&mut self, scale: f64, f: impl Fn(f64) -> [f64; 4]) {
+        for q in 0..CHUNK {
+            let v = f(self.t[q]);
+            for (b, vr) in self.b.iter_mut().zip(v) {
+                b[q] = vr * scale;
+            }
+        }
+    }
+
+    /// Calls `f(q, e, i)` for every run `q..e` of the first `n` samples that
+    /// share interval `i`.
+    #[inline(always)]
+    pub fn runs(&self, n: usize, mut f: impl FnMut(usize, usize, usize)) {
+        let mut q = 0;
+        while q < n {
+            let ci = self.cells[q];
+            let mut e = q + 1;
+            while e < n && self.cells[e] == ci {
+                e += 1;
+            }
+            f(q, e, ci as usize);
+            q = e;
+        }
+    }
+
+    /// The bases of samples `q..e`.
+    #[inline(always)]
+    pub fn run(&self, q: usize, e: usize) -> [&[f64]; 4] {
+        [
+            &self.b[0][q..e],
+            &self.b[1][q..e],
+            &self.b[2][q..e],
+            &self.b[3][q..e],
+        ]
+    }
+}
 
 /// What [`eval_kernel`] does with the spline value `v` of each output.
 #[derive(Clone, Copy)]
@@ -256,44 +335,18 @@ fn eval_kernel(
 ) -> Option<usize> {
     let fma = target_cfg_f!(target_feature = "fma");
     let nf = plan.n as f64;
-    let (lo, hi) = (-plan.slack, nf + plan.slack);
-    let last = nf - 1.0;
-    // Bases of a chunk of samples, one array per basis function, so that the
-    // placement loop vectorises over samples.
-    let mut bs = [[0.0; RUN]; 4];
-    let mut cells = [0.0; RUN];
-    let mut k0 = 0;
-    while k0 < u.len() {
-        let n = (u.len() - k0).min(RUN);
-        let chunk = &u[k0..k0 + n];
-        let mut inside = true;
-        for (q, &uk) in chunk.iter().enumerate() {
-            let x = (uk - plan.origin) * plan.inv;
-            inside &= x >= lo && x <= hi;
-            // cell(): the last interval is closed, slack clamps onto the ends.
-            let xc = x.max(0.0).min(nf);
-            let i = xc.floor().min(last);
-            cells[q] = i;
-            let b = basis_at(plan.nu, xc - i);
-            for r in 0..4 {
-                bs[r][q] = b[r] * plan.scale;
-            }
-        }
-        if !inside {
-            let bad = chunk.iter().position(|&uk| {
+    let range = (-plan.slack, nf + plan.slack);
+    let mut chunk = Chunk::new();
+    for (n_chunk, us) in u.chunks(CHUNK).enumerate() {
+        let k0 = n_chunk * CHUNK;
+        if !chunk.place(us, plan.origin, plan.inv, nf, range, plan.nu, plan.scale) {
+            let bad = us.iter().position(|&uk| {
                 let x = (uk - plan.origin) * plan.inv;
-                !(x >= lo && x <= hi)
+                !(x >= range.0 && x <= range.1)
             });
             return bad.map(|q| k0 + q);
         }
-        let mut q = 0;
-        while q < n {
-            let ci = cells[q];
-            let mut e = q + 1;
-            while e < n && cells[e] == ci {
-                e += 1;
-            }
-            let i = ci as usize;
+        chunk.runs(us.len(), |q, e, i| {
             let (k, len) = (k0 + q, e - q);
             let rows = &c[i * ch..(i + 4) * ch];
             let dst = &mut out[k * ch..(k + len) * ch];
@@ -301,7 +354,7 @@ fn eval_kernel(
                 Mode::SubFrom(y) => Mode::SubFrom(&y[k * ch..(k + len) * ch]),
                 m => m,
             };
-            let run = [&bs[0][q..e], &bs[1][q..e], &bs[2][q..e], &bs[3][q..e]];
+            let run = chunk.run(q, e);
             let mut j = 0;
             while j + 8 <= ch {
                 run_block::<8>(fma, run, rows, ch, j, mode, dst);
@@ -318,9 +371,7 @@ fn eval_kernel(
             if j < ch {
                 run_block::<1>(fma, run, rows, ch, j, mode, dst);
             }
-            q = e;
-        }
-        k0 += n;
+        });
     }
     None
 }

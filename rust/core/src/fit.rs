@@ -4,7 +4,7 @@
 
 use crate::banded::{Band, Cholesky, W};
 use crate::bspline::{
-    basis, basis6, cell, domain_error, eval_par, madd, refine_into, Grid, Mode, DOMAIN_SLACK,
+    basis, domain_error, eval_par, madd, refine_into, Chunk, Grid, Mode, CHUNK, DOMAIN_SLACK,
     PAR_MIN,
 };
 use crate::error::{check_finite, check_len, invalid, CoreError, Result};
@@ -241,8 +241,12 @@ impl Locator {
 }
 
 /// Adds `sum_i w_i b6(x_i) b6(x_i)'` (36 N) to `band`. Returns the index of
-/// the first sample outside the domain; zero-weight samples are skipped
-/// before the check unless `check_all`.
+/// the first sample outside the domain; zero-weight samples are exempt from
+/// the check unless `check_all` (they add exact zeros).
+///
+/// As in [`accumulate_rhs`], a chunk of samples is placed in one vectorised
+/// loop, and each run of samples in one knot interval sums its ten products
+/// in registers before they are added to the band.
 #[multiversion(targets("x86_64+avx2+fma"))]
 fn normal_kernel(
     at: Locator,
@@ -251,33 +255,46 @@ fn normal_kernel(
     check_all: bool,
     band: &mut [f64],
 ) -> Option<usize> {
-    for (k, &uk) in u.iter().enumerate() {
+    let nf = at.n as f64;
+    let outside = |k: usize| {
         let w = weights.map_or(1.0, |w| w[k]);
-        if w == 0.0 && !check_all {
-            continue;
+        let x = (u[k] - at.origin) * at.inv;
+        !(x >= at.lo && x <= at.hi) && (check_all || w != 0.0)
+    };
+    let mut chunk = Chunk::new();
+    let mut ws = [1.0; CHUNK];
+    for (n_chunk, us) in u.chunks(CHUNK).enumerate() {
+        let k0 = n_chunk * CHUNK;
+        if let Some(w) = weights {
+            ws[..us.len()].copy_from_slice(&w[k0..k0 + us.len()]);
         }
-        let x = (uk - at.origin) * at.inv;
-        if !(x >= at.lo && x <= at.hi) {
-            return Some(k);
+        if !chunk.place(us, at.origin, at.inv, nf, (at.lo, at.hi), 0, 1.0) {
+            if let Some(k) = (k0..k0 + us.len()).find(|&k| outside(k)) {
+                return Some(k);
+            }
         }
-        if w == 0.0 {
-            continue;
-        }
-        let (i, t) = cell(x, at.n);
-        let b = basis6(t);
-        let wb = b.map(|v| v * w);
-        // band[W * row + (row - col)] for rows i..i+4, columns i..=row.
-        let nb = &mut band[W * i..W * i + 16];
-        nb[0] += wb[0] * b[0];
-        nb[4] += wb[1] * b[1];
-        nb[5] += wb[1] * b[0];
-        nb[8] += wb[2] * b[2];
-        nb[9] += wb[2] * b[1];
-        nb[10] += wb[2] * b[0];
-        nb[12] += wb[3] * b[3];
-        nb[13] += wb[3] * b[2];
-        nb[14] += wb[3] * b[1];
-        nb[15] += wb[3] * b[0];
+        chunk.runs(us.len(), |q, e, i| {
+            let mut acc = [0.0; 10];
+            for (t, &w) in ws.iter().enumerate().take(e).skip(q) {
+                let b = [chunk.b[0][t], chunk.b[1][t], chunk.b[2][t], chunk.b[3][t]];
+                let wb = b.map(|v| v * w);
+                acc[0] += wb[0] * b[0];
+                acc[1] += wb[1] * b[1];
+                acc[2] += wb[1] * b[0];
+                acc[3] += wb[2] * b[2];
+                acc[4] += wb[2] * b[1];
+                acc[5] += wb[2] * b[0];
+                acc[6] += wb[3] * b[3];
+                acc[7] += wb[3] * b[2];
+                acc[8] += wb[3] * b[1];
+                acc[9] += wb[3] * b[0];
+            }
+            // band[W * row + (row - col)] for rows i..i+4, columns i..=row.
+            let nb = &mut band[W * i..W * i + 16];
+            for (slot, a) in [0, 4, 5, 8, 9, 10, 12, 13, 14, 15].into_iter().zip(acc) {
+                nb[slot] += a;
+            }
+        });
     }
     None
 }
@@ -317,32 +334,21 @@ fn accumulate_rhs(
     // registers (same summation order as sample by sample). Zero-weight
     // samples add exact zeros (y is finite).
     let nf = at.n as f64;
-    let last = nf - 1.0;
-    let mut wbs = [[0.0; RUN]; 4];
-    let mut cells = [0.0; RUN];
-    let mut k0 = 0;
-    while k0 < u.len() {
-        let n = (u.len() - k0).min(RUN);
-        for q in 0..n {
-            let w = weights.map_or(1.0, |w| w[k0 + q]) * (1.0 / 6.0);
-            let x = ((u[k0 + q] - at.origin) * at.inv).max(0.0).min(nf);
-            let i = x.floor().min(last);
-            cells[q] = i;
-            let b = basis6(x - i);
-            for r in 0..4 {
-                wbs[r][q] = b[r] * w;
+    let mut chunk = Chunk::new();
+    for (n_chunk, us) in u.chunks(CHUNK).enumerate() {
+        let k0 = n_chunk * CHUNK;
+        // Parameters were checked by `normal_kernel`.
+        chunk.place(us, at.origin, at.inv, nf, (0.0, nf), 0, 1.0 / 6.0);
+        if let Some(w) = weights {
+            for (q, &wk) in w[k0..k0 + us.len()].iter().enumerate() {
+                for r in 0..4 {
+                    chunk.b[r][q] *= wk;
+                }
             }
         }
-        let mut q = 0;
-        while q < n {
-            let ci = cells[q];
-            let mut e = q + 1;
-            while e < n && cells[e] == ci {
-                e += 1;
-            }
-            let i = ci as usize;
+        chunk.runs(us.len(), |q, e, i| {
             let run = Run {
-                wbs: [&wbs[0][q..e], &wbs[1][q..e], &wbs[2][q..e], &wbs[3][q..e]],
+                wbs: chunk.run(q, e),
                 k: k0 + q,
                 y,
                 stride,
@@ -365,14 +371,9 @@ fn accumulate_rhs(
             if j < cw {
                 run.add::<1>(fma, j, width, o);
             }
-            q = e;
-        }
-        k0 += n;
+        });
     }
 }
-
-/// Longest run of samples accumulated from one set of registers.
-const RUN: usize = 32;
 
 /// Consecutive samples `k..k + len` sharing a knot interval, with their
 /// weighted bases.
@@ -467,45 +468,6 @@ fn restrict_rhs(fine: &[f64], n_coarse_intervals: usize, ch: usize, out: &mut [f
             }
         }
     }
-}
-
-/// `S' N S`: the normal matrix of the coarse grid from that of the fine one.
-fn restrict_band(fine: &Band, n_coarse_intervals: usize) -> Band {
-    let nc = n_coarse_intervals + 3;
-    let mut out = Band::zeros(nc);
-    let taps = |r: usize| -> ([usize; 3], [f64; 3], usize) {
-        if r % 2 == 1 {
-            let i = (r - 1) / 2;
-            ([i, i + 1, i + 2], [0.125, 0.75, 0.125], 3)
-        } else {
-            let i = r / 2;
-            ([i, i + 1, 0], [0.5, 0.5, 0.0], 2)
-        }
-    };
-    for a in 0..fine.n {
-        let (ia, wa, na) = taps(a);
-        for d in 0..W.min(a + 1) {
-            let b = a - d;
-            let v = fine.band[W * a + d];
-            if v == 0.0 {
-                continue;
-            }
-            let (ib, wb, nb) = taps(b);
-            for p in 0..na {
-                for q in 0..nb {
-                    let (i, j, w) = (ia[p], ib[q], v * wa[p] * wb[q]);
-                    // N[a][b] and, off the diagonal, N[b][a] = N[a][b].
-                    if i >= j {
-                        out.band[W * i + (i - j)] += w;
-                    }
-                    if d > 0 && j >= i {
-                        out.band[W * j + (j - i)] += w;
-                    }
-                }
-            }
-        }
-    }
-    out
 }
 
 /// Factors one level's normal matrix, adding the smoothing prior when the
@@ -1137,32 +1099,26 @@ pub fn fit_hierarchy_into(
     }
     let top = levels - 1;
     let at = Locator::new(grid, top as u32);
-    let normal = normal_matrix(at, s, true).map_err(|k| domain_error(grid, "u", k, s.u[k]))?;
-    let mut normals = vec![normal];
-    for k in (0..top).rev() {
-        let nb = restrict_band(normals.last().expect("finest level"), grids[k].n_intervals);
-        normals.push(nb);
-    }
-    normals.reverse();
     let sites = sorted_sites(grid, s);
-    // Levels the samples do not determine get the smoothing prior, which
-    // leaves them ill-conditioned: there the normal matrix and right-hand side
-    // are assembled from the samples as in the sequential definition, since
-    // the round-off of the restricted ones would be amplified.
+    // Samples that determine the finest level determine every coarser one
+    // (its splines are among the finest level's), so one check usually does.
+    let all_determined =
+        schoenberg_whitney(&sites, (1u64 << top) as f64, grids[top].n_coefficients());
+    // Each level's normal matrix is assembled from the samples (one fast pass
+    // each; restricting the finest one was slower). Levels the samples do not
+    // determine get the smoothing prior, which leaves them ill-conditioned:
+    // there the right-hand side is assembled from the samples as well, as in
+    // the sequential definition, since the round-off of the restricted one
+    // would be amplified.
     let mut direct = Vec::with_capacity(levels);
     let mut factors = Vec::with_capacity(levels);
-    for (k, nk) in normals.iter().enumerate() {
-        let determined = schoenberg_whitney(&sites, (1u64 << k) as f64, grids[k].n_coefficients());
-        let (factor, smoothed) = factor_level_flag(nk.clone(), determined)?;
-        let own = smoothed || factor.min_pivot() < ILL_CONDITIONED;
-        let factor = if own {
-            let nk = normal_matrix(Locator::new(grid, k as u32), s, true)
-                .map_err(|i| domain_error(grid, "u", i, s.u[i]))?;
-            factor_level(nk, determined)?
-        } else {
-            factor
-        };
-        direct.push(own);
+    for (k, g) in grids.iter().enumerate() {
+        let nk = normal_matrix(Locator::new(grid, k as u32), s, true)
+            .map_err(|i| domain_error(grid, "u", i, s.u[i]))?;
+        let determined =
+            all_determined || schoenberg_whitney(&sites, (1u64 << k) as f64, g.n_coefficients());
+        let (factor, smoothed) = factor_level_flag(nk, determined)?;
+        direct.push(smoothed || factor.min_pivot() < ILL_CONDITIONED);
         factors.push(factor);
     }
     let projectors = grids
