@@ -226,6 +226,28 @@ pub(crate) struct Chunk {
     t: [f64; CHUNK],
 }
 
+/// See [`Chunk::runs`].
+pub(crate) struct Runs<'a> {
+    cells: &'a [f64],
+    q: usize,
+}
+
+impl Iterator for Runs<'_> {
+    type Item = (usize, usize, usize);
+
+    #[inline(always)]
+    fn next(&mut self) -> Option<Self::Item> {
+        let q = self.q;
+        let ci = *self.cells.get(q)?;
+        let mut e = q + 1;
+        while e < self.cells.len() && self.cells[e] == ci {
+            e += 1;
+        }
+        self.q = e;
+        Some((q, e, ci as usize))
+    }
+}
+
 /// Samples per [`Chunk`], and so the longest run a kernel keeps in registers.
 pub(crate) const CHUNK: usize = 32;
 
@@ -278,19 +300,14 @@ impl Chunk {
         }
     }
 
-    /// Calls `f(q, e, i)` for every run `q..e` of the first `n` samples that
-    /// share interval `i`.
+    /// The runs `(q, e, i)`: samples `q..e` of the first `n` share interval
+    /// `i`. An iterator, so that the loop body stays in the (multiversioned)
+    /// caller.
     #[inline(always)]
-    pub fn runs(&self, n: usize, mut f: impl FnMut(usize, usize, usize)) {
-        let mut q = 0;
-        while q < n {
-            let ci = self.cells[q];
-            let mut e = q + 1;
-            while e < n && self.cells[e] == ci {
-                e += 1;
-            }
-            f(q, e, ci as usize);
-            q = e;
+    pub fn runs(&self, n: usize) -> Runs<'_> {
+        Runs {
+            cells: &self.cells[..n],
+            q: 0,
         }
     }
 
@@ -346,7 +363,7 @@ fn eval_kernel(
             });
             return bad.map(|q| k0 + q);
         }
-        chunk.runs(us.len(), |q, e, i| {
+        for (q, e, i) in chunk.runs(us.len()) {
             let (k, len) = (k0 + q, e - q);
             let rows = &c[i * ch..(i + 4) * ch];
             let dst = &mut out[k * ch..(k + len) * ch];
@@ -371,7 +388,7 @@ fn eval_kernel(
             if j < ch {
                 run_block::<1>(fma, run, rows, ch, j, mode, dst);
             }
-        });
+        }
     }
     None
 }

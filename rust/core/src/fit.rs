@@ -5,7 +5,6 @@
 use crate::banded::{Band, Cholesky, W};
 use crate::bspline::{
     basis, domain_error, eval_par, madd, refine_into, Chunk, Grid, Mode, CHUNK, DOMAIN_SLACK,
-    PAR_MIN,
 };
 use crate::error::{check_finite, check_len, invalid, CoreError, Result};
 use crate::pool;
@@ -273,7 +272,7 @@ fn normal_kernel(
                 return Some(k);
             }
         }
-        chunk.runs(us.len(), |q, e, i| {
+        for (q, e, i) in chunk.runs(us.len()) {
             let mut acc = [0.0; 10];
             for (t, &w) in ws.iter().enumerate().take(e).skip(q) {
                 let b = [chunk.b[0][t], chunk.b[1][t], chunk.b[2][t], chunk.b[3][t]];
@@ -294,7 +293,7 @@ fn normal_kernel(
             for (slot, a) in [0, 4, 5, 8, 9, 10, 12, 13, 14, 15].into_iter().zip(acc) {
                 nb[slot] += a;
             }
-        });
+        }
     }
     None
 }
@@ -346,7 +345,7 @@ fn accumulate_rhs(
                 }
             }
         }
-        chunk.runs(us.len(), |q, e, i| {
+        for (q, e, i) in chunk.runs(us.len()) {
             let run = Run {
                 wbs: chunk.run(q, e),
                 k: k0 + q,
@@ -371,7 +370,7 @@ fn accumulate_rhs(
             if j < cw {
                 run.add::<1>(fma, j, width, o);
             }
-        });
+        }
     }
 }
 
@@ -1135,48 +1134,10 @@ pub fn fit_hierarchy_into(
         at,
         s,
     };
-    // Channels are independent once the matrices are factored: two blocks on
-    // two threads, the first a multiple of four wide.
-    let split = if m * ch >= PAR_MIN && ch >= 2 && rayon::current_num_threads() >= 2 {
-        ((ch.div_ceil(2) + 3) & !3).min(ch - 1)
-    } else {
-        ch
-    };
-    let blocks = if split < ch {
-        let (a, b) = rayon::join(|| level.block(0, split), || level.block(split, ch - split));
-        vec![(0, split, a?), (split, ch - split, b?)]
-    } else {
-        vec![(0, ch, level.block(0, ch)?)]
-    };
-    // Interleave the blocks row by row into fresh (not zeroed) outputs.
-    let width_of = |cw: usize| padded(cw);
-    let layers: Vec<Vec<f64>> = grids
-        .iter()
-        .enumerate()
-        .map(|(k, g)| {
-            let rows = g.n_coefficients();
-            let mut out = Vec::with_capacity(rows * ch);
-            for r in 0..rows {
-                for (_, cw, (blayers, _)) in &blocks {
-                    let w = width_of(*cw);
-                    out.extend_from_slice(&blayers[k][r * w..r * w + cw]);
-                }
-            }
-            out
-        })
-        .collect();
-    let rows = grids[top].n_coefficients();
-    let mut total = Vec::with_capacity(rows * ch);
-    for r in 0..rows {
-        for (_, cw, (_, btotal)) in &blocks {
-            let w = width_of(*cw);
-            total.extend_from_slice(&btotal[r * w..r * w + cw]);
-        }
-    }
-    for (_, _, (blayers, btotal)) in blocks {
-        blayers.into_iter().for_each(pool::give);
-        pool::give(btotal);
-    }
+    // All channels in one block on this thread: splitting them over two
+    // threads (then interleaving the blocks) was measured slower on the
+    // 2-core development machine at 21,600 and at 216,000 samples.
+    let (layers, total) = level.block(0, ch, ch)?;
     // Every layer is refined into `total`, so it is finite iff they all are.
     s.check_fitted(s.y, &total)?;
     if let Some(r) = residual {
@@ -1198,17 +1159,11 @@ pub fn fit_hierarchy_into(
     Ok(layers)
 }
 
-/// Row width of a channel block: a multiple of four, so the vector loops
-/// have no scalar tail (the padding columns stay zero).
-fn padded(cw: usize) -> usize {
-    (cw + 3) & !3
-}
-
 /// What every channel block of a hierarchy fit shares.
 struct Level<'a> {
     grids: &'a [Grid],
     factors: &'a [Cholesky],
-    /// Equality constraints per level, shared by every channel block.
+    /// Equality constraints per level.
     projectors: &'a [Option<Projector>],
     /// Levels whose right-hand side comes from the samples directly.
     direct: &'a [bool],
@@ -1218,10 +1173,9 @@ struct Level<'a> {
 
 impl Level<'_> {
     /// Layers and the refined sum of all layers on the finest grid for
-    /// channels `c0..c0 + cw`, rows [`padded`]`(cw)` wide.
-    fn block(&self, c0: usize, cw: usize) -> Result<(Vec<Vec<f64>>, Vec<f64>)> {
+    /// channels `c0..c0 + cw`, in rows `width >= cw` wide.
+    fn block(&self, c0: usize, cw: usize, width: usize) -> Result<(Vec<Vec<f64>>, Vec<f64>)> {
         let s = self.s;
-        let width = padded(cw);
         let levels = self.grids.len();
         let top = levels - 1;
         let rows = |k: usize| self.grids[k].n_coefficients() * width;
