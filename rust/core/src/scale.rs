@@ -507,9 +507,15 @@ impl Scaled {
         let nu = nu as usize;
         let chunks = split(tau.len());
         let write = |t: &[f64], first: usize, o: &mut [f64]| {
-            self.each(t, first, nu + 1, |i, th| {
-                o[i * jn..(i + 1) * jn].copy_from_slice(&th[nu * jn..(nu + 1) * jn]);
-            })
+            self.each(
+                t,
+                first,
+                nu + 1,
+                #[inline(always)]
+                |i, th| {
+                    o[i * jn..(i + 1) * jn].copy_from_slice(&th[nu * jn..(nu + 1) * jn]);
+                },
+            )
         };
         if chunks >= tau.len() {
             // Short calls (the performer's) stay on the caller's thread.
@@ -544,11 +550,17 @@ impl Scaled {
         check_len("out", out.len(), orders * n * jn)?;
         check_finite("tau", tau)?;
         let mut planes: Vec<&mut [f64]> = out.chunks_mut(n * jn).collect();
-        self.each(tau, 0, orders, |i, th| {
-            for (m, plane) in planes.iter_mut().enumerate() {
-                plane[i * jn..(i + 1) * jn].copy_from_slice(&th[m * jn..(m + 1) * jn]);
-            }
-        })
+        self.each(
+            tau,
+            0,
+            orders,
+            #[inline(always)]
+            |i, th| {
+                for (m, plane) in planes.iter_mut().enumerate() {
+                    plane[i * jn..(i + 1) * jn].copy_from_slice(&th[m * jn..(m + 1) * jn]);
+                }
+            },
+        )
     }
 
     /// The largest position excursion beyond `limits` [rad] (0 inside),
@@ -561,18 +573,38 @@ impl Scaled {
         let orders = if limits.acceleration.is_some() { 3 } else { 2 };
         let chunks = split(tau.len());
         let measure = |t: &[f64], first: usize| {
-            let mut e = [0.0f64; 3];
-            self.each(t, first, orders, |_, th| {
-                for j in 0..jn {
-                    let q = th[j];
-                    e[0] = e[0].max(q - limits.upper[j]).max(limits.lower[j] - q);
-                    e[1] = e[1].max(th[jn + j].abs() / limits.velocity[j]);
-                    if let Some(a) = limits.acceleration {
-                        e[2] = e[2].max(th[2 * jn + j].abs() / a[j]);
+            // Per-joint maxima (independent lanes, so the update vectorises),
+            // folded at the end.
+            let mut e = vec![[0.0f64; 3]; jn];
+            let (lower, upper, vel) = (
+                &limits.lower[..jn],
+                &limits.upper[..jn],
+                &limits.velocity[..jn],
+            );
+            self.each(
+                t,
+                first,
+                orders,
+                #[inline(always)]
+                |_, th| {
+                    for j in 0..jn {
+                        let q = th[j];
+                        let ej = &mut e[j];
+                        ej[0] = ej[0].max(q - upper[j]).max(lower[j] - q);
+                        ej[1] = ej[1].max(th[jn + j].abs() / vel[j]);
                     }
-                }
+                    if let Some(a) = limits.acceleration {
+                        for (ej, (&x, &am)) in e.iter_mut().zip(th[2 * jn..3 * jn].iter().zip(a)) {
+                            ej[2] = ej[2].max(x.abs() / am);
+                        }
+                    }
+                },
+            )
+            .map(|()| {
+                e.iter().fold([0.0f64; 3], |a, b| {
+                    [a[0].max(b[0]), a[1].max(b[1]), a[2].max(b[2])]
+                })
             })
-            .map(|()| e)
         };
         let parts = if chunks >= tau.len() {
             vec![measure(tau, 0)?]
@@ -598,6 +630,37 @@ impl Scaled {
     /// derivatives of the output, `(orders, joints)`; `first` is the index of
     /// `tau[0]` in the caller's array (for error messages).
     fn each(
+        &self,
+        tau: &[f64],
+        first: usize,
+        orders: usize,
+        f: impl FnMut(usize, &[f64]),
+    ) -> Result<()> {
+        #[cfg(target_arch = "x86_64")]
+        if fast_cpu() {
+            // SAFETY: the CPU has the features `each_fast` is compiled for.
+            return unsafe { self.each_fast(tau, first, orders, f) };
+        }
+        self.each_impl(tau, first, orders, f)
+    }
+
+    /// [`Self::each`] compiled for AVX2 + FMA: the per-joint loops of the
+    /// inlined evaluation vectorise 4-wide (no contraction, so the results
+    /// are those of the plain build).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn each_fast(
+        &self,
+        tau: &[f64],
+        first: usize,
+        orders: usize,
+        f: impl FnMut(usize, &[f64]),
+    ) -> Result<()> {
+        self.each_impl(tau, first, orders, f)
+    }
+
+    #[inline(always)]
+    fn each_impl(
         &self,
         tau: &[f64],
         first: usize,
