@@ -1165,6 +1165,43 @@ fn spline_row(b: [f64; 4], c: [&[f64]; 4], row: &mut [f64]) {
     }
 }
 
+/// Where [`Engine::build`] writes the curves of one check point, and the
+/// warp rates that take their u-derivatives to output time. A method rather
+/// than a closure, so that it is inlined into the AVX2 builds.
+struct Chain {
+    row0: usize,
+    stride: usize,
+    jn: usize,
+    orders: usize,
+    u1: f64,
+    u2: f64,
+}
+
+impl Chain {
+    /// Writes chain(acc) as curve `c`.
+    #[inline(always)]
+    fn write(&self, v: &mut [f64], acc: &[f64], c: usize) {
+        let (jn, u1, u2) = (self.jn, self.u1, self.u2);
+        let o = self.row0 + c * self.stride;
+        let (a0, a1) = acc.split_at(jn);
+        let out = &mut v[o..o + self.stride];
+        let (o0, rest) = out.split_at_mut(jn);
+        let (o1, o2) = rest.split_at_mut(jn);
+        o0.copy_from_slice(a0);
+        if self.orders > 2 {
+            let (a1, a2) = a1.split_at(jn);
+            for j in 0..jn {
+                o1[j] = a1[j] * u1;
+                o2[j] = a2[j] * u1 * u1 + a1[j] * u2;
+            }
+        } else {
+            for j in 0..jn {
+                o1[j] = a1[j] * u1;
+            }
+        }
+    }
+}
+
 struct Engine<'a> {
     model: &'a Model,
     pts: &'a Points,
@@ -1294,39 +1331,27 @@ impl Engine<'_> {
             let acc = &mut sc.acc[..stride];
             let vals = &sc.vals;
             let row0 = q * row;
-            // Writes chain(acc) (u-derivatives to output time) as curve c.
-            let write = |v: &mut [f64], acc: &[f64], c: usize| {
-                let o = row0 + c * stride;
-                let (a0, a1) = acc.split_at(jn);
-                let out = &mut v[o..o + stride];
-                let (o0, rest) = out.split_at_mut(jn);
-                let (o1, o2) = rest.split_at_mut(jn);
-                o0.copy_from_slice(a0);
-                if orders > 2 {
-                    let (a1, a2) = a1.split_at(jn);
-                    for j in 0..jn {
-                        o1[j] = a1[j] * u1;
-                        o2[j] = a2[j] * u1 * u1 + a1[j] * u2;
-                    }
-                } else {
-                    for j in 0..jn {
-                        o1[j] = a1[j] * u1;
-                    }
-                }
+            let chain = Chain {
+                row0,
+                stride,
+                jn,
+                orders,
+                u1,
+                u2,
             };
             match blend {
                 None => {
                     // S_0 = r, S_(k+1) = f_0 + ... + f_k.
                     acc.copy_from_slice(&vals[..stride]);
-                    write(&mut d.v, acc, 0);
+                    chain.write(&mut d.v, acc, 0);
                     acc.copy_from_slice(&vals[stride..2 * stride]);
-                    write(&mut d.v, acc, 1);
+                    chain.write(&mut d.v, acc, 1);
                     for k in 1..l_n {
                         let f = &vals[(k + 1) * stride..(k + 2) * stride];
                         for (a, &x) in acc.iter_mut().zip(f) {
                             *a += x;
                         }
-                        write(&mut d.v, acc, k + 1);
+                        chain.write(&mut d.v, acc, k + 1);
                     }
                 }
                 Some((lv, t)) => {
@@ -1359,14 +1384,14 @@ impl Engine<'_> {
                             acc[nn * jn + j] = x;
                         }
                     }
-                    write(&mut d.v, acc, 0);
+                    chain.write(&mut d.v, acc, 0);
                     for k in 0..l_n {
                         for j in 0..jn {
                             for nn in 0..orders {
                                 acc[nn * jn + j] += mixed(&beta, k, nn, j);
                             }
                         }
-                        write(&mut d.v, acc, k + 1);
+                        chain.write(&mut d.v, acc, k + 1);
                     }
                 }
             }
@@ -1527,7 +1552,9 @@ impl Engine<'_> {
             k,
             mask,
             lanes,
+            #[inline(always)]
             |m| orders[m],
+            #[inline(always)]
             |rows, w, j0, j1| {
                 narrow(rows, w, &mut xlo[j0..j1], &mut xhi[j0..j1]);
             },
@@ -1556,7 +1583,9 @@ impl Engine<'_> {
             k,
             mask,
             lanes,
+            #[inline(always)]
             |m| m >= m0,
+            #[inline(always)]
             |rows, w, j0, j1| {
                 test_row(rows, w, &x[j0..j1], &mut ok[j0..j1]);
             },
@@ -1957,6 +1986,41 @@ impl Engine<'_> {
         p1: usize,
         bounds: &[Bounds],
         skip: impl Fn(usize, usize) -> bool,
+        found: impl FnMut(usize, usize, usize, f64, f64, f64),
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if fast_cpu() {
+            // SAFETY: the CPU has the features `violations_fast` is compiled for.
+            unsafe { self.violations_fast(g, p0, p1, bounds, skip, found) };
+            return;
+        }
+        self.violations_impl(g, p0, p1, bounds, skip, found);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn violations_fast(
+        &self,
+        g: &[f64],
+        p0: usize,
+        p1: usize,
+        bounds: &[Bounds],
+        skip: impl Fn(usize, usize) -> bool,
+        found: impl FnMut(usize, usize, usize, f64, f64, f64),
+    ) {
+        self.violations_impl(g, p0, p1, bounds, skip, found);
+    }
+
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn violations_impl(
+        &self,
+        g: &[f64],
+        p0: usize,
+        p1: usize,
+        bounds: &[Bounds],
+        skip: impl Fn(usize, usize) -> bool,
         mut found: impl FnMut(usize, usize, usize, f64, f64, f64),
     ) {
         let jn = self.model.joints;
@@ -2297,7 +2361,9 @@ pub fn scale(
                 p0,
                 p1,
                 &eng.detect,
+                #[inline(always)]
                 |p, j| infeasible(&status, pts.owner[p] as usize, j),
+                #[inline(always)]
                 |p, j, _, _, _, _| {
                     let (la, lb) = (levels[(i - 1) * joints + j], levels[i * joints + j]);
                     let h = if la > lb {
@@ -2435,6 +2501,7 @@ pub fn scale(
                 p0,
                 p1,
                 &eng.raw,
+                #[inline(always)]
                 |p, j| infeasible(&status, pts.owner[p] as usize, j),
                 |p, j, m, value, limit, excess| {
                     let s = pts.owner[p] as usize;
