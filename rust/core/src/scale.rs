@@ -2307,16 +2307,22 @@ pub fn scale(
     // sleeping workers must be woken for every call).
     let threads = cores().min(s_n.div_ceil(8));
     let chunk = s_n.div_ceil(threads);
+    // The first chunk runs on this thread: one spawn fewer per call.
     std::thread::scope(|scope| {
-        let handles: Vec<_> = levels
+        let mut parts = levels
             .chunks_mut(chunk * joints)
             .zip(status.chunks_mut(chunk * joints))
-            .enumerate()
+            .enumerate();
+        let first = parts.next();
+        let handles: Vec<_> = parts
             .map(|(c, (lv, st))| {
                 let eng = &eng;
                 scope.spawn(move || eng.pass0(c * chunk, lv, st))
             })
             .collect();
+        if let Some((_, (lv, st))) = first {
+            eng.pass0(0, lv, st);
+        }
         for h in handles {
             h.join().expect("pass 0 worker panicked");
         }
