@@ -61,12 +61,6 @@ impl<'a> Samples<'a> {
         weights: Option<&'a [f64]>,
         zero_velocity_at: &'a [f64],
     ) -> Result<Self> {
-        if u.is_empty() {
-            return Err(invalid("u", "must contain at least one sample"));
-        }
-        if channels == 0 {
-            return Err(invalid("y", "must have at least one channel"));
-        }
         let s = Self::deferred(u, y, channels, weights, zero_velocity_at)?;
         if let Some(k) = first_non_finite(y) {
             return Err(s.non_finite_y(k));

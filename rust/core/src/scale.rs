@@ -86,6 +86,26 @@ use crate::bspline::{basis, quintic_alpha, Grid};
 use crate::error::{check_finite, check_len, invalid, CoreError, Result};
 use crate::warp::TimeWarp;
 
+/// `self.fast(args)` (the AVX2 + FMA build) when the CPU has those features,
+/// else `self.plain(args)`.
+macro_rules! fast_or_plain {
+    ($self:ident . $fast:ident / $plain:ident ( $($arg:expr),* $(,)? )) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            if fast_cpu() {
+                // SAFETY: the CPU has the features the fast build is compiled for.
+                unsafe { $self.$fast($($arg),*) }
+            } else {
+                $self.$plain($($arg),*)
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            $self.$plain($($arg),*)
+        }
+    }};
+}
+
 /// Safety factor on the between-check-points overshoot bound.
 const TAYLOR: f64 = 2.0;
 /// Upper bound on the number of check points (memory guard).
@@ -636,12 +656,7 @@ impl Scaled {
         orders: usize,
         f: impl FnMut(usize, &[f64]),
     ) -> Result<()> {
-        #[cfg(target_arch = "x86_64")]
-        if fast_cpu() {
-            // SAFETY: the CPU has the features `each_fast` is compiled for.
-            return unsafe { self.each_fast(tau, first, orders, f) };
-        }
-        self.each_impl(tau, first, orders, f)
+        fast_or_plain!(self.each_fast / each_impl(tau, first, orders, f))
     }
 
     /// [`Self::each`] compiled for AVX2 + FMA: the per-joint loops of the
@@ -1776,13 +1791,7 @@ impl Engine<'_> {
     /// the largest constant level over each extended range. Points of other
     /// segments where the reference itself fails are left to those segments.
     fn pass0(&self, s0: usize, levels: &mut [f64], status: &mut [Status]) {
-        #[cfg(target_arch = "x86_64")]
-        if fast_cpu() {
-            // SAFETY: the CPU has the features `pass0_fast` is compiled for.
-            unsafe { self.pass0_fast(s0, levels, status) };
-            return;
-        }
-        self.pass0_impl(s0, levels, status);
+        fast_or_plain!(self.pass0_fast / pass0_impl(s0, levels, status))
     }
 
     /// [`Self::pass0`] compiled for AVX2 + FMA: the per-joint loops of the
@@ -1827,13 +1836,7 @@ impl Engine<'_> {
             caps,
             found,
         } = lanes;
-        #[cfg(target_arch = "x86_64")]
-        if fast_cpu() {
-            // SAFETY: as above.
-            unsafe { self.search_fast(d, caps, want, mask, found, sc) };
-            return;
-        }
-        self.search_joints(d, caps, want, mask, found, sc);
+        fast_or_plain!(self.search_fast / search_joints(d, caps, want, mask, found, sc))
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -1926,13 +1929,7 @@ impl Engine<'_> {
     /// The trajectory at `levels` on check points `p0..p1`, into
     /// `g[(q * orders + m) * joints + j]`.
     fn direct(&self, levels: &[f64], p0: usize, p1: usize, sc: &mut Scratch, g: &mut Vec<f64>) {
-        #[cfg(target_arch = "x86_64")]
-        if fast_cpu() {
-            // SAFETY: the CPU has the features `direct_fast` is compiled for.
-            unsafe { self.direct_fast(levels, p0, p1, sc, g) };
-            return;
-        }
-        self.direct_impl(levels, p0, p1, sc, g);
+        fast_or_plain!(self.direct_fast / direct_impl(levels, p0, p1, sc, g))
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -1988,13 +1985,7 @@ impl Engine<'_> {
         skip: impl Fn(usize, usize) -> bool,
         found: impl FnMut(usize, usize, usize, f64, f64, f64),
     ) {
-        #[cfg(target_arch = "x86_64")]
-        if fast_cpu() {
-            // SAFETY: the CPU has the features `violations_fast` is compiled for.
-            unsafe { self.violations_fast(g, p0, p1, bounds, skip, found) };
-            return;
-        }
-        self.violations_impl(g, p0, p1, bounds, skip, found);
+        fast_or_plain!(self.violations_fast / violations_impl(g, p0, p1, bounds, skip, found))
     }
 
     #[cfg(target_arch = "x86_64")]
