@@ -486,9 +486,16 @@ class Performer:
         t = np.linspace(t0, t1, n)
 
         def slack(g: FloatArray) -> FloatArray:
-            dd = np.abs(g[2:] - 2.0 * g[1:-1] + g[:-2]) / 4.0  # 2 * h^2/8 * |g''|
-            c = np.vstack([dd[:1], dd, dd[-1:]])
-            return np.maximum(c, np.maximum(np.vstack([c[1:], c[-1:]]), np.vstack([c[:1], c[:-1]])))
+            # 2 * h^2/8 * |g''| per point (ends take their neighbour's), then
+            # the largest over each point and its two neighbours.
+            c = np.empty_like(g)
+            np.abs(g[2:] - 2.0 * g[1:-1] + g[:-2], out=c[1:-1])
+            c[1:-1] *= 0.25
+            c[0], c[-1] = c[1], c[-2]
+            out = c.copy()
+            np.maximum(out[1:], c[:-1], out=out[1:])
+            np.maximum(out[:-1], c[1:], out=out[:-1])
+            return out
 
         g = piece.upto(t, 2 if self._acc is None else 3)
         q, eq = g[0], slack(g[0])
