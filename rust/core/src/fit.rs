@@ -1103,35 +1103,44 @@ pub fn fit_hierarchy_into(
     // there the right-hand side is assembled from the samples as well, as in
     // the sequential definition, since the round-off of the restricted one
     // would be amplified.
-    let mut direct = Vec::with_capacity(levels);
-    let mut factors = Vec::with_capacity(levels);
-    for (k, g) in grids.iter().enumerate() {
-        let nk = normal_matrix(Locator::new(grid, k as u32), s, true)
-            .map_err(|i| domain_error(grid, "u", i, s.u[i]))?;
-        let determined =
-            all_determined || schoenberg_whitney(&sites, (1u64 << k) as f64, g.n_coefficients());
-        let (factor, smoothed) = factor_level_flag(nk, determined)?;
-        direct.push(smoothed || factor.min_pivot() < ILL_CONDITIONED);
-        factors.push(factor);
-    }
-    let projectors = grids
-        .iter()
-        .zip(&factors)
-        .enumerate()
-        .map(|(k, (g, f))| Projector::new(g, f, s, k))
-        .collect::<Result<Vec<_>>>()?;
+    // The matrices and the right-hand sides do not depend on each other (the
+    // domain check is the normals'; the rhs pass clamps), so they are built
+    // side by side.
+    let (mats, rhss) = rayon::join(
+        || -> Result<_> {
+            let mut direct = Vec::with_capacity(levels);
+            let mut factors = Vec::with_capacity(levels);
+            for (k, g) in grids.iter().enumerate() {
+                let nk = normal_matrix(Locator::new(grid, k as u32), s, true)
+                    .map_err(|i| domain_error(grid, "u", i, s.u[i]))?;
+                let determined = all_determined
+                    || schoenberg_whitney(&sites, (1u64 << k) as f64, g.n_coefficients());
+                let (factor, smoothed) = factor_level_flag(nk, determined)?;
+                direct.push(smoothed || factor.min_pivot() < ILL_CONDITIONED);
+                factors.push(factor);
+            }
+            let projectors = grids
+                .iter()
+                .zip(&factors)
+                .enumerate()
+                .map(|(k, (g, f))| Projector::new(g, f, s, k))
+                .collect::<Result<Vec<_>>>()?;
+            Ok((direct, factors, projectors))
+        },
+        || level_rhs(at, s, &grids, 0, ch, ch),
+    );
+    let (direct, factors, projectors) = mats?;
     let level = Level {
         grids: &grids,
         factors: &factors,
         projectors: &projectors,
         direct: &direct,
-        at,
         s,
     };
     // All channels in one block on this thread: splitting them over two
     // threads (then interleaving the blocks) was measured slower on the
     // 2-core development machine at 21,600 and at 216,000 samples.
-    let (layers, total) = level.block(0, ch, ch)?;
+    let (layers, total) = level.block(rhss, 0, ch, ch)?;
     // Every layer is refined into `total`, so it is finite iff they all are.
     s.check_fitted(s.y, &total)?;
     if let Some(r) = residual {
@@ -1153,6 +1162,35 @@ pub fn fit_hierarchy_into(
     Ok(layers)
 }
 
+/// `P_k = B_k' W y` of every level for channels `c0..c0 + cw` (rows `width`
+/// wide), finest first: one pass over the samples on the finest grid, then
+/// exact restriction (the spline spaces are nested).
+fn level_rhs(
+    at: Locator,
+    s: &Samples,
+    grids: &[Grid],
+    c0: usize,
+    cw: usize,
+    width: usize,
+) -> Vec<Vec<f64>> {
+    let top = grids.len() - 1;
+    let rows = |k: usize| grids[k].n_coefficients() * width;
+    let mut p = pool::take(rows(top));
+    accumulate_rhs(at, s.u, s.y, s.weights, s.channels, c0, cw, width, &mut p);
+    let mut rhss = vec![p];
+    for k in (0..top).rev() {
+        let mut coarse = pool::take_any(rows(k));
+        restrict_rhs(
+            rhss.last().expect("finest level"),
+            grids[k].n_intervals,
+            width,
+            &mut coarse,
+        );
+        rhss.push(coarse);
+    }
+    rhss
+}
+
 /// What every channel block of a hierarchy fit shares.
 struct Level<'a> {
     grids: &'a [Grid],
@@ -1161,33 +1199,24 @@ struct Level<'a> {
     projectors: &'a [Option<Projector>],
     /// Levels whose right-hand side comes from the samples directly.
     direct: &'a [bool],
-    at: Locator,
     s: &'a Samples<'a>,
 }
 
 impl Level<'_> {
     /// Layers and the refined sum of all layers on the finest grid for
-    /// channels `c0..c0 + cw`, in rows `width >= cw` wide.
-    fn block(&self, c0: usize, cw: usize, width: usize) -> Result<(Vec<Vec<f64>>, Vec<f64>)> {
+    /// channels `c0..c0 + cw`, in rows `width >= cw` wide, from their
+    /// [`level_rhs`].
+    fn block(
+        &self,
+        mut rhss: Vec<Vec<f64>>,
+        c0: usize,
+        cw: usize,
+        width: usize,
+    ) -> Result<(Vec<Vec<f64>>, Vec<f64>)> {
         let s = self.s;
         let levels = self.grids.len();
         let top = levels - 1;
         let rows = |k: usize| self.grids[k].n_coefficients() * width;
-        let mut p = pool::take(rows(top));
-        accumulate_rhs(
-            self.at, s.u, s.y, s.weights, s.channels, c0, cw, width, &mut p,
-        );
-        let mut rhss = vec![p];
-        for k in (0..top).rev() {
-            let mut coarse = pool::take_any(rows(k));
-            restrict_rhs(
-                rhss.last().expect("finest level"),
-                self.grids[k].n_intervals,
-                width,
-                &mut coarse,
-            );
-            rhss.push(coarse);
-        }
         let mut layers = Vec::with_capacity(levels);
         let mut total = pool::take_any(rows(top));
         let mut spare = pool::take_any(rows(top));
