@@ -324,13 +324,15 @@ fn accumulate_rhs(
     // Per chunk of samples their cells and weighted bases (one array per basis
     // function, so the loop vectorises over samples), then per run of samples
     // in one knot interval and block of channels the four rhs rows stay in
-    // registers (same summation order as sample by sample). Zero-weight
-    // samples add exact zeros (y is finite).
+    // registers (same summation order as sample by sample). A zero-weight
+    // sample adds exact zeros, or NaN for a non-finite y, which the deferred
+    // finiteness check relies on.
     let nf = at.n as f64;
     let mut chunk = Chunk::new();
     for (n_chunk, us) in u.chunks(CHUNK).enumerate() {
         let k0 = n_chunk * CHUNK;
-        // Parameters were checked by `normal_kernel`.
+        // `normal_kernel` rejects parameters outside the domain; here they
+        // are clamped onto it, so this pass may run before or beside that.
         chunk.place(us, at.origin, at.inv, nf, (0.0, nf), 0, 1.0 / 6.0);
         if let Some(w) = weights {
             for (q, &wk) in w[k0..k0 + us.len()].iter().enumerate() {
@@ -1102,10 +1104,9 @@ pub fn fit_hierarchy_into(
     // determine get the smoothing prior, which leaves them ill-conditioned:
     // there the right-hand side is assembled from the samples as well, as in
     // the sequential definition, since the round-off of the restricted one
-    // would be amplified.
-    // The matrices and the right-hand sides do not depend on each other (the
-    // domain check is the normals'; the rhs pass clamps), so they are built
-    // side by side.
+    // would be amplified. The matrices and the right-hand sides do not depend
+    // on each other (the domain check is the normals'; the rhs pass clamps),
+    // so they are built side by side.
     let (mats, rhss) = rayon::join(
         || -> Result<_> {
             let mut direct = Vec::with_capacity(levels);
@@ -1137,9 +1138,9 @@ pub fn fit_hierarchy_into(
         direct: &direct,
         s,
     };
-    // All channels in one block on this thread: splitting them over two
-    // threads (then interleaving the blocks) was measured slower on the
-    // 2-core development machine at 21,600 and at 216,000 samples.
+    // All channels in one block: splitting them over two threads (then
+    // interleaving the blocks) was measured slower on the 2-core development
+    // machine at 21,600 and at 216,000 samples.
     let (layers, total) = level.block(rhss, 0, ch, ch)?;
     // Every layer is refined into `total`, so it is finite iff they all are.
     s.check_fitted(s.y, &total)?;
