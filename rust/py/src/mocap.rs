@@ -15,8 +15,13 @@ fn to_py(e: MocapError) -> PyErr {
 }
 
 // The grammars are ASCII; stray bytes (e.g. Latin-1 in comments) must not stop a read.
+// The strict validator is several times faster than the lossy one on valid
+// text, so the lossy one only sees files that need it.
 fn text(data: &[u8]) -> Cow<'_, str> {
-    String::from_utf8_lossy(data)
+    match std::str::from_utf8(data) {
+        Ok(s) => Cow::Borrowed(s),
+        Err(_) => String::from_utf8_lossy(data),
+    }
 }
 
 fn table(

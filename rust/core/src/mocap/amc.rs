@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 
 use super::{
-    err, euler_extrinsic, line_end, qconj, qmul, scan_f64, show, sin_cos, skip_blanks, Dof,
+    err, euler_extrinsic, line_end, qconj, qmul, scan_f64, show, sin_cos_into, skip_blanks, Dof,
     MocapResult, Quat, Skeleton, IDENTITY,
 };
 
@@ -90,7 +90,8 @@ pub fn parse_split(text: &str, skeleton: &Skeleton, min_split: usize) -> MocapRe
         return parse_part(text, skeleton, 0, None);
     };
     let (head, tail) = text.split_at(at);
-    let line0 = head.bytes().filter(|&c| c == b'\n').count();
+    // Summed as integers, which vectorises (a filtered count does not).
+    let line0: usize = head.bytes().map(|c| usize::from(c == b'\n')).sum();
     // The tail needs the header flags, which sit at the top of the head.
     let flags = header_flags(head)?;
     let (first, second) = std::thread::scope(|scope| {
@@ -431,11 +432,18 @@ pub fn rotations(skeleton: &Skeleton, amc: &Amc) -> Vec<f64> {
         return out;
     }
     let fill = |values: &[f64], out: &mut [f64]| {
+        // Half-angle sines and cosines of a whole frame first, in one loop that
+        // vectorises (translation columns too: cheaper than picking).
+        let (mut half, mut sin, mut cos) = (vec![0.0; nc], vec![0.0; nc], vec![0.0; nc]);
         for (row, q_out) in values.chunks_exact(nc).zip(out.chunks_exact_mut(per_frame)) {
+            for (h, &v) in half.iter_mut().zip(row) {
+                *h = 0.5 * v * amc_rad;
+            }
+            sin_cos_into(&half, &mut sin, &mut cos);
             for (dofs, q_out) in joints.iter().zip(q_out.chunks_exact_mut(4)) {
                 // Fixed axes, first dof first: later rotations multiply on the left.
                 let factor = |&(col, a): &(usize, [f64; 3])| {
-                    let (s, c) = sin_cos(0.5 * row[col] * amc_rad);
+                    let (s, c) = (sin[col], cos[col]);
                     [s * a[0], s * a[1], s * a[2], c]
                 };
                 let mut it = dofs.iter();

@@ -15,6 +15,7 @@ pub mod amc;
 pub mod asf;
 pub mod bvh;
 
+use multiversion::multiversion;
 use std::fmt;
 
 pub use amc::Amc;
@@ -135,6 +136,67 @@ pub(crate) fn parse_f64(token: &str) -> Option<f64> {
     Some(if neg { -v } else { v })
 }
 
+/// Appends the ASCII digits at `b[*j..]` to `mant` while `digits < 18`
+/// (as `mant = 10 mant + d`), moving `*j` past them; returns how many.
+/// Eight bytes at a time where they are available (SWAR), else one by one.
+#[inline(always)]
+fn take_digits(b: &[u8], j: &mut usize, mant: &mut u64, digits: &mut u32) -> u32 {
+    const POW10_U64: [u64; 9] = [
+        1,
+        10,
+        100,
+        1_000,
+        10_000,
+        100_000,
+        1_000_000,
+        10_000_000,
+        100_000_000,
+    ];
+    let start = *j;
+    while *digits + 8 <= 18 {
+        let Some(word) = b.get(*j..*j + 8) else {
+            break;
+        };
+        let w = u64::from_le_bytes(word.try_into().expect("8 bytes"));
+        // Digit values in the low nibble; a byte is a digit iff it is < 10,
+        // tested in bit 7 without carries between bytes.
+        let x = w ^ 0x3030_3030_3030_3030;
+        let y = x & 0x7f7f_7f7f_7f7f_7f7f;
+        let non = ((y + 0x7676_7676_7676_7676) | x) & 0x8080_8080_8080_8080;
+        let n = if non == 0 {
+            8
+        } else {
+            non.trailing_zeros() / 8
+        };
+        if n > 0 {
+            // The n leading digits, right-aligned behind zeros, combined in
+            // pairs, then quads, then the whole word.
+            let keep = if n == 8 {
+                x
+            } else {
+                x & ((1u64 << (8 * n)) - 1)
+            };
+            let v = keep << (8 * (8 - n));
+            let v = v.wrapping_mul(10).wrapping_add(v >> 8);
+            let v = ((v & 0x0000_00ff_0000_00ff).wrapping_mul(100 + (1_000_000 << 32)))
+                .wrapping_add(((v >> 16) & 0x0000_00ff_0000_00ff).wrapping_mul(1 + (10_000 << 32)))
+                >> 32;
+            *mant = *mant * POW10_U64[n as usize] + v;
+            *digits += n;
+            *j += n as usize;
+        }
+        if n < 8 {
+            return (*j - start) as u32;
+        }
+    }
+    while *j < b.len() && b[*j].is_ascii_digit() && *digits < 18 {
+        *mant = *mant * 10 + u64::from(b[*j] - b'0');
+        *digits += 1;
+        *j += 1;
+    }
+    (*j - start) as u32
+}
+
 /// Parses the number token that starts at `text[*i]` and moves `*i` past it
 /// (to the next ASCII whitespace or the end). Same results as [`parse_f64`] on
 /// the token, in one pass over its bytes.
@@ -151,19 +213,10 @@ pub(crate) fn scan_f64(text: &str, i: &mut usize) -> Option<f64> {
     let mut mant: u64 = 0;
     let mut digits = 0u32;
     let mut exp: i32 = 0;
-    while j < len && b[j].is_ascii_digit() && digits < 18 {
-        mant = mant * 10 + u64::from(b[j] - b'0');
-        digits += 1;
-        j += 1;
-    }
+    take_digits(b, &mut j, &mut mant, &mut digits);
     if j < len && b[j] == b'.' {
         j += 1;
-        while j < len && b[j].is_ascii_digit() && digits < 18 {
-            mant = mant * 10 + u64::from(b[j] - b'0');
-            digits += 1;
-            exp -= 1;
-            j += 1;
-        }
+        exp -= take_digits(b, &mut j, &mut mant, &mut digits) as i32;
     }
     let mut ok = digits > 0;
     if ok && j < len && (b[j] | 0x20) == b'e' {
@@ -309,15 +362,39 @@ pub fn qconj(q: Quat) -> Quat {
 /// is below 1e-19.
 #[inline]
 pub fn sin_cos(x: f64) -> (f64, f64) {
-    const PIO2_1: f64 = 1.5707963267341256;
-    const PIO2_1T: f64 = 6.077100506506192e-11;
     if x.is_nan() || x.abs() >= 1e5 {
         return x.sin_cos();
     }
-    // Truncating cast instead of f64::round, which is a libm call on baseline x86-64.
+    reduced_sin_cos(x)
+}
+
+/// [`sin_cos`] of every `x` into `s` and `c`, in a loop that vectorises
+/// (the AVX build rounds in registers; baseline x86-64 calls libm to round).
+#[multiversion(targets("x86_64+avx2+fma"))]
+pub fn sin_cos_into(x: &[f64], s: &mut [f64], c: &mut [f64]) {
+    let mut rare = false;
+    for ((&x, s), c) in x.iter().zip(s.iter_mut()).zip(c.iter_mut()) {
+        (*s, *c) = reduced_sin_cos(x);
+        rare |= x.is_nan() || x.abs() >= 1e5;
+    }
+    if rare {
+        for ((&x, s), c) in x.iter().zip(s.iter_mut()).zip(c.iter_mut()) {
+            if x.is_nan() || x.abs() >= 1e5 {
+                (*s, *c) = x.sin_cos();
+            }
+        }
+    }
+}
+
+/// The body of [`sin_cos`] for |x| < 1e5, without branches: the quadrant
+/// is picked by selects, so loops over it vectorise.
+#[inline(always)]
+fn reduced_sin_cos(x: f64) -> (f64, f64) {
+    const PIO2_1: f64 = 1.5707963267341256;
+    const PIO2_1T: f64 = 6.077100506506192e-11;
+    // Rounding half away from zero; exact in f64 for |x| < 1e5.
     let y = x * std::f64::consts::FRAC_2_PI;
-    let n = (y + if y >= 0.0 { 0.5 } else { -0.5 }) as i64;
-    let k = n as f64;
+    let k = (y + 0.5f64.copysign(y)).trunc();
     let r = (x - k * PIO2_1) - k * PIO2_1T;
     let r2 = r * r;
     // 1/n! for the odd (sin) and even (cos) terms, highest first.
@@ -345,12 +422,13 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
     let sin = r + r * r2 * ps;
     let pc = C.iter().fold(0.0, |acc, &c| acc * r2 + c);
     let cos = 1.0 - 0.5 * r2 + r2 * r2 * pc;
-    match n & 3 {
-        0 => (sin, cos),
-        1 => (cos, -sin),
-        2 => (-sin, -cos),
-        _ => (-cos, sin),
-    }
+    // Quadrant k mod 4 in 0..4, as a float.
+    let q = k - 4.0 * (k * 0.25).floor();
+    let swap = q == 1.0 || q == 3.0;
+    let (s0, c0) = if swap { (cos, sin) } else { (sin, cos) };
+    let s_neg = q >= 2.0;
+    let c_neg = q == 1.0 || q == 2.0;
+    (if s_neg { -s0 } else { s0 }, if c_neg { -c0 } else { c0 })
 }
 
 /// Rotation by `angle` [rad] about axis 0 (x), 1 (y) or 2 (z).
@@ -422,6 +500,38 @@ Frame Time: 0.1\n1 2 3 4 5 6 7 8 9\n0 0 0 0 0 0 0 0 1\n";
             let mut i = 0;
             prop_assert_eq!(super::scan_f64(&text, &mut i), s.parse::<f64>().ok());
             prop_assert_eq!(i, s.len());
+        }
+
+        #[test]
+        fn scan_f64_stops_at_the_token(
+            lead in "[ a]{0,9}",
+            s in "[-+]?[0-9]{0,12}(\\.[0-9]{0,12})?",
+            sep in "[ \t\n]",
+            tail in "[0-9a-z.\u{e9}]{0,12}",
+        ) {
+            // Tokens at any offset, with digits and multi-byte text after them:
+            // the eight-byte reads must not run past the token.
+            let text = format!("{lead}{s}{sep}{tail}");
+            let mut i = lead.len();
+            prop_assert_eq!(super::scan_f64(&text, &mut i), s.parse::<f64>().ok());
+            if s.parse::<f64>().is_ok() {
+                prop_assert_eq!(i, lead.len() + s.len());
+            }
+        }
+
+        #[test]
+        fn sin_cos_into_equals_sin_cos(
+            xs in proptest::collection::vec(prop_oneof![-7.0f64..7.0, -2e5f64..2e5], 0..40),
+        ) {
+            let mut xs = xs;
+            xs.push(f64::NAN);
+            let (mut s, mut c) = (vec![0.0; xs.len()], vec![0.0; xs.len()]);
+            super::sin_cos_into(&xs, &mut s, &mut c);
+            for (k, &x) in xs.iter().enumerate() {
+                let (s1, c1) = super::sin_cos(x);
+                prop_assert!(s[k].to_bits() == s1.to_bits() || (s[k].is_nan() && s1.is_nan()), "sin {x}");
+                prop_assert!(c[k].to_bits() == c1.to_bits() || (c[k].is_nan() && c1.is_nan()), "cos {x}");
+            }
         }
 
         #[test]
