@@ -64,7 +64,7 @@ impl Drop for Pooled {
 }
 
 /// `data` as a (rows, cols) array whose memory returns to the pool.
-fn pooled(
+pub(crate) fn pooled(
     py: Python<'_>,
     data: Vec<f64>,
     rows: usize,

@@ -3,7 +3,7 @@
 
 use std::borrow::Cow;
 
-use numpy::{IntoPyArray, PyArray2, PyArrayMethods};
+use numpy::{PyArray2, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use retempo_core::mocap::{self, MocapError, Skeleton};
@@ -24,13 +24,15 @@ fn text(data: &[u8]) -> Cow<'_, str> {
     }
 }
 
+// Outputs come from the core's pool (see `pooled`): fresh pages for a large
+// table cost more than parsing it.
 fn table(
     py: Python<'_>,
     v: Vec<f64>,
     rows: usize,
     cols: usize,
 ) -> PyResult<Bound<'_, PyArray2<f64>>> {
-    v.into_pyarray(py).reshape([rows, cols])
+    crate::pooled(py, v, rows, cols)
 }
 
 fn vec3<'py>(py: Python<'py>, v: &[[f64; 3]]) -> PyResult<Bound<'py, PyArray2<f64>>> {
@@ -95,7 +97,7 @@ fn read_amc<'py>(py: Python<'py>, data: &[u8], skeleton: &[u8]) -> PyResult<Boun
     let n_joints = sk.bones.len() + 1;
     d.set_item(
         "rotations",
-        rot.into_pyarray(py).reshape([amc.n_frames, n_joints, 4])?,
+        table(py, rot, amc.n_frames * n_joints, 4)?.reshape([amc.n_frames, n_joints, 4])?,
     )?;
     d.set_item("degrees", amc.degrees)?;
     d.set_item("fully_specified", amc.fully_specified)?;
@@ -132,8 +134,7 @@ fn read_bvh<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
     d.set_item("frame_time", b.frame_time)?;
     d.set_item(
         "rotations",
-        rot.into_pyarray(py)
-            .reshape([b.n_frames, b.names.len(), 4])?,
+        table(py, rot, b.n_frames * b.names.len(), 4)?.reshape([b.n_frames, b.names.len(), 4])?,
     )?;
     d.set_item("values", table(py, b.values, b.n_frames, b.n_channels)?)?;
     Ok(d)

@@ -3,6 +3,8 @@
 
 use std::collections::HashMap;
 
+use crate::pool;
+
 use super::{
     err, euler_extrinsic, line_end, qconj, qmul, scan_f64, show, sin_cos_into, skip_blanks, Dof,
     MocapResult, Quat, Skeleton, IDENTITY,
@@ -87,16 +89,18 @@ pub fn parse_split(text: &str, skeleton: &Skeleton, min_split: usize) -> MocapRe
         None
     };
     let Some(at) = split else {
-        return parse_part(text, skeleton, 0, None);
+        return parse_part(text, skeleton, 0, None, 0);
     };
     let (head, tail) = text.split_at(at);
-    // Summed as integers, which vectorises (a filtered count does not).
-    let line0: usize = head.bytes().map(|c| usize::from(c == b'\n')).sum();
+    // The tail numbers its lines from 1; only an error needs the offset, the
+    // head's line count (summed as integers, which vectorises).
+    let line0 = || -> usize { head.bytes().map(|c| usize::from(c == b'\n')).sum() };
     // The tail needs the header flags, which sit at the top of the head.
     let flags = header_flags(head)?;
     let (first, second) = std::thread::scope(|scope| {
-        let t = scope.spawn(|| parse_part(tail, skeleton, line0, Some(flags)));
-        let first = parse_part(head, skeleton, 0, None);
+        let t = scope.spawn(|| parse_part(tail, skeleton, 0, Some(flags), 0));
+        // The head's table takes the tail's too.
+        let first = parse_part(head, skeleton, 0, None, text.len() / 10);
         (first, t.join())
     });
     let mut first = first?;
@@ -110,7 +114,7 @@ pub fn parse_split(text: &str, skeleton: &Skeleton, min_split: usize) -> MocapRe
         .and_then(|l| l.trim_ascii().parse::<i64>().ok());
     if next != last.checked_add(1) {
         return err(
-            line0 + 1,
+            line0() + 1,
             format!(
                 "frame {} follows frame {last} (frames must be consecutive)",
                 next.unwrap_or(0)
@@ -118,12 +122,16 @@ pub fn parse_split(text: &str, skeleton: &Skeleton, min_split: usize) -> MocapRe
         );
     }
     let second = match second {
-        Ok(r) => r?,
+        Ok(r) => r.map_err(|mut e| {
+            e.line += line0();
+            e
+        })?,
         // A panic in the tail thread would be a bug; fall back to one pass.
-        Err(_) => return parse_part(text, skeleton, 0, None),
+        Err(_) => return parse_part(text, skeleton, 0, None, 0),
     };
     first.n_frames += second.n_frames;
     first.values.extend_from_slice(&second.values);
+    pool::give(second.values);
     Ok(first)
 }
 
@@ -160,6 +168,7 @@ fn parse_part(
     skeleton: &Skeleton,
     line0: usize,
     inherited: Option<Flags>,
+    reserve: usize,
 ) -> MocapResult<Amc> {
     let mut slots: Vec<Slot> = Vec::with_capacity(skeleton.bones.len() + 1);
     slots.push(Slot {
@@ -184,8 +193,13 @@ fn parse_part(
         n_frames: 0,
         n_channels,
         // CMU files hold about one value per 12 bytes; reserving for that avoids
-        // copying the table as it grows.
-        values: Vec::with_capacity(text.len() / 10),
+        // copying the table as it grows. Pooled: the table usually goes to
+        // Python, which hands it back when it is freed.
+        values: {
+            let mut v = pool::take_any(reserve.max(text.len() / 10));
+            v.clear();
+            v
+        },
         degrees: None,
         fully_specified: false,
         samples_per_second: None,
@@ -424,7 +438,8 @@ pub fn rotations(skeleton: &Skeleton, amc: &Amc) -> Vec<f64> {
     }
     let nc = amc.n_channels;
     let per_frame = joints.len() * 4;
-    let mut out = vec![0.0; amc.n_frames * per_frame];
+    // Every quaternion is written below.
+    let mut out = pool::take_any(amc.n_frames * per_frame);
     if nc == 0 {
         for q in out.chunks_exact_mut(4) {
             q.copy_from_slice(&IDENTITY);
@@ -545,7 +560,7 @@ mod split {
             let at = at % (cut + 1);
             text.truncate(cut);
             text.insert_str(at, &ins);
-            let one = parse_part(&text, &sk, 0, None);
+            let one = parse_part(&text, &sk, 0, None, 0);
             let two = parse_split(&text, &sk, 0);
             prop_assert_eq!(one.clone(), two);
             if let Ok(a) = one {
@@ -562,12 +577,12 @@ mod split {
         let mut text = file(100);
         text = text.replace("a 7.5 -9e-2\n", "a 7.5\n");
         let e = parse_split(&text, &sk, 0).unwrap_err();
-        assert_eq!(e, parse_part(&text, &sk, 0, None).unwrap_err());
+        assert_eq!(e, parse_part(&text, &sk, 0, None, 0).unwrap_err());
         assert_eq!(e.line, 2 + 3 * 8 + 3);
         let mut text = file(100);
         text = text.replace("a 7.5 -90e-2\n", "a 7.5 x\n");
         let e = parse_split(&text, &sk, 0).unwrap_err();
-        assert_eq!(e, parse_part(&text, &sk, 0, None).unwrap_err());
+        assert_eq!(e, parse_part(&text, &sk, 0, None, 0).unwrap_err());
         assert_eq!(e.line, 2 + 3 * 89 + 3);
     }
 }
