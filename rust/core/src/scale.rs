@@ -795,11 +795,15 @@ fn build_points(m: &Model, opts: &Options) -> Result<Points> {
     extras.retain(|&(x, _)| x >= u0 && x <= u1);
     extras.sort_by(|a, b| a.0.total_cmp(&b.0));
     let min_gap = 0.25 * delta;
+    // Kinks are kept however close: merging two would leave one inside a
+    // stencil that assumes smoothness. Only coinciding ones (up to round-off)
+    // are one point.
+    let same = 1e-9 * delta;
     let mut kept: Vec<(f64, f64, bool)> = Vec::with_capacity(extras.len());
     for (x, prio) in extras {
         let t = m.warp.inverse(x);
         match kept.last_mut() {
-            Some(last) if t - last.0 < min_gap => {
+            Some(last) if t - last.0 < same => {
                 if prio && !last.2 {
                     *last = (t, x, prio);
                 }
