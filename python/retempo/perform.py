@@ -175,6 +175,30 @@ class _Blend:
         return out
 
 
+class _OnGrid:
+    """The derivatives of two pieces on the grid ``t0 + h k``, evaluated only
+    as far as asked for."""
+
+    def __init__(self, a: Any, b: Any, t0: float, h: float, orders: int) -> None:
+        self.a, self.b, self.t0, self.h, self.orders = a, b, t0, h, orders
+        self.t = np.zeros(0)
+        self.ga: list[FloatArray] = []
+        self.gb: list[FloatArray] = []
+
+    def first(self, k: int) -> tuple[FloatArray, list[FloatArray], list[FloatArray]]:
+        """The first ``k`` grid times and both pieces' derivatives there."""
+        n = self.t.size
+        if k > n:
+            more = self.t0 + self.h * np.arange(n, k)
+            ga, gb = self.a.upto(more, self.orders), self.b.upto(more, self.orders)
+            if n:
+                ga = [np.concatenate([x, y]) for x, y in zip(self.ga, ga, strict=True)]
+                gb = [np.concatenate([x, y]) for x, y in zip(self.gb, gb, strict=True)]
+            self.t = np.concatenate([self.t, more])
+            self.ga, self.gb = ga, gb
+        return self.t[:k], [g[:k] for g in self.ga], [g[:k] for g in self.gb]
+
+
 class _Decel:
     """``src(sigma(t))`` with the clock rate ``sigma'`` falling from 1 to 0 by a
     quintic over ``d``: velocities only shrink; the motion halts at
@@ -311,6 +335,7 @@ class Performer:
         self._hi_b = np.ascontiguousarray(lim.upper)
         self._vel = np.ascontiguousarray(lim.velocity)
         self._acc = None if lim.acceleration is None else np.ascontiguousarray(lim.acceleration)
+        self._orders = 2 if self._acc is None else 3  # derivatives the checks need
         # The hierarchy and reference, fitted once, exactly as scale() does.
         q = plan.source_columns()
         u_all = np.asarray(plan.source.to_beats(plan.trajectory.times), dtype=float)
@@ -476,14 +501,19 @@ class Performer:
         return layers, origin, ref, self._ref_origin + max(0, r0) * self._ref_spacing
 
     def _ok(self, piece: Any, t0: float, t1: float) -> bool:
-        """Whether ``piece`` keeps every limit on [t0, t1] in continuous time:
-        checked on a grid, with the possible overshoot between grid points
-        (max|g''| h^2 / 8, g'' from second differences, doubled) added."""
+        """Whether ``piece`` keeps every limit on [t0, t1] in continuous time
+        (see :meth:`_within`)."""
         if t1 <= t0:
             return True
         h = 1.0 / (self.rate * self._check)
         n = max(3, int(math.ceil((t1 - t0) / h)) + 1)
-        t = np.linspace(t0, t1, n)
+        return self._within(piece.upto(np.linspace(t0, t1, n), self._orders))
+
+    def _within(self, g: list[FloatArray]) -> bool:
+        """Whether derivatives ``g`` (position, velocity and, when limited,
+        acceleration) sampled on a grid keep every limit in continuous time:
+        the possible overshoot between grid points (max|g''| h^2 / 8, g''
+        from second differences, doubled) is added."""
 
         def slack(g: FloatArray) -> FloatArray:
             # 2 * h^2/8 * |g''| per point (ends take their neighbour's), then
@@ -497,7 +527,6 @@ class Performer:
             np.maximum(out[:-1], c[1:], out=out[:-1])
             return out
 
-        g = piece.upto(t, 2 if self._acc is None else 3)
         q, eq = g[0], slack(g[0])
         if np.any(q + eq > self._hi_b + 1e-12) or np.any(q - eq < self._lo_b - 1e-12):
             return False
@@ -506,6 +535,13 @@ class Performer:
         return self._acc is None or not np.any(
             np.abs(g[2]) + slack(g[2]) > self._acc * (1.0 - 1e-9)
         )
+
+    def _transition_ok(self, trial: _Blend, t: FloatArray, old: list[Any], new: list[Any]) -> bool:
+        """:meth:`_ok` of the transition ``trial`` on the uniform grid ``t``
+        (spacing at most ``1 / (rate * check_oversample)``, from its start to
+        its end), given both pieces' derivatives there."""
+        x = np.clip((t - trial.t0) / trial.d, 0.0, 1.0)
+        return self._within([trial._combine(x, old, new, k) for k in range(self._orders)])
 
     def _active(self, t: float) -> Any:
         return self._pieces[bisect.bisect_right(self._starts, t) - 1]
@@ -533,14 +569,26 @@ class Performer:
                 # from its first beat on (C2, like every re-plan).
                 now = max(now, new.start)
             t_end = min(old.end, new.end)
-            for span in _SPANS:
-                d = min(span * interval, t_end - now)
-                if d <= 1e-3:
-                    continue
+            spans = [d for d in (min(s * interval, t_end - now) for s in _SPANS) if d > 1e-3]
+            if not spans:
+                continue
+            # Transition lengths are multiples of the shortest: on one grid
+            # through all their ends, each checks a prefix of the same samples
+            # of both pieces. A length cut short by a plan's end gets its own.
+            unit = _SPANS[0] * interval
+            pair = _OnGrid(
+                old, new, now, unit / math.ceil(unit * self.rate * self._check), self._orders
+            )
+            for d in spans:
                 trial = _Blend(old, new, now, d)
+                k = d / pair.h
                 # The kernel has checked the plan itself in continuous time
                 # (it is feasible, or it would be None): only the transition.
-                if self._ok(trial, now, now + d):
+                if abs(k - round(k)) < 1e-6:
+                    ok = self._transition_ok(trial, *pair.first(max(3, round(k) + 1)))
+                else:
+                    ok = self._ok(trial, now, now + d)
+                if ok:
                     self._commit(b, now, trial, pred, old_pred, d, margin, attempts)
                     return
         self.log.append(
