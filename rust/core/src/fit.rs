@@ -1128,7 +1128,7 @@ pub fn fit_hierarchy_into(
                 .collect::<Result<Vec<_>>>()?;
             Ok((direct, factors, projectors))
         },
-        || level_rhs(at, s, &grids, 0, ch, ch),
+        || level_rhs(at, s, &grids),
     );
     let (direct, factors, projectors) = mats?;
     let level = Level {
@@ -1141,7 +1141,7 @@ pub fn fit_hierarchy_into(
     // All channels in one block: splitting them over two threads (then
     // interleaving the blocks) was measured slower on the 2-core development
     // machine at 21,600 and at 216,000 samples.
-    let (layers, total) = level.block(rhss, 0, ch, ch)?;
+    let (layers, total) = level.solve(rhss)?;
     // Every layer is refined into `total`, so it is finite iff they all are.
     s.check_fitted(s.y, &total)?;
     if let Some(r) = residual {
@@ -1163,21 +1163,14 @@ pub fn fit_hierarchy_into(
     Ok(layers)
 }
 
-/// `P_k = B_k' W y` of every level for channels `c0..c0 + cw` (rows `width`
-/// wide), finest first: one pass over the samples on the finest grid, then
-/// exact restriction (the spline spaces are nested).
-fn level_rhs(
-    at: Locator,
-    s: &Samples,
-    grids: &[Grid],
-    c0: usize,
-    cw: usize,
-    width: usize,
-) -> Vec<Vec<f64>> {
+/// `P_k = B_k' W y` of every level, finest first: one pass over the samples
+/// on the finest grid, then exact restriction (the spline spaces are nested).
+fn level_rhs(at: Locator, s: &Samples, grids: &[Grid]) -> Vec<Vec<f64>> {
+    let width = s.channels;
     let top = grids.len() - 1;
     let rows = |k: usize| grids[k].n_coefficients() * width;
     let mut p = pool::take(rows(top));
-    accumulate_rhs(at, s.u, s.y, s.weights, s.channels, c0, cw, width, &mut p);
+    accumulate_rhs(at, s.u, s.y, s.weights, width, 0, width, width, &mut p);
     let mut rhss = vec![p];
     for k in (0..top).rev() {
         let mut coarse = pool::take_any(rows(k));
@@ -1192,7 +1185,7 @@ fn level_rhs(
     rhss
 }
 
-/// What every channel block of a hierarchy fit shares.
+/// What the levels of a hierarchy fit share.
 struct Level<'a> {
     grids: &'a [Grid],
     factors: &'a [Cholesky],
@@ -1204,17 +1197,11 @@ struct Level<'a> {
 }
 
 impl Level<'_> {
-    /// Layers and the refined sum of all layers on the finest grid for
-    /// channels `c0..c0 + cw`, in rows `width >= cw` wide, from their
-    /// [`level_rhs`].
-    fn block(
-        &self,
-        mut rhss: Vec<Vec<f64>>,
-        c0: usize,
-        cw: usize,
-        width: usize,
-    ) -> Result<(Vec<Vec<f64>>, Vec<f64>)> {
+    /// Layers and the refined sum of all layers on the finest grid, from
+    /// their [`level_rhs`].
+    fn solve(&self, mut rhss: Vec<Vec<f64>>) -> Result<(Vec<Vec<f64>>, Vec<f64>)> {
         let s = self.s;
+        let (c0, cw, width) = (0, s.channels, s.channels);
         let levels = self.grids.len();
         let top = levels - 1;
         let rows = |k: usize| self.grids[k].n_coefficients() * width;
