@@ -83,7 +83,7 @@
 //! takes ~0.17 s of CPU, ~0.23 s with acceleration limits too (see the
 //! ignored `bench_three_minute_dance` test).
 
-use crate::bspline::{basis, quintic_alpha, Grid};
+use crate::bspline::{basis, quintic_alpha, refine_raw, Grid};
 use crate::error::{check_finite, check_len, invalid, CoreError, Result};
 use crate::warp::TimeWarp;
 
@@ -285,9 +285,32 @@ impl Model {
         s.saturating_sub(1).min(self.n_segments() - 1)
     }
 
+    /// [`Self::segment_of`] for queries in order: `hint` is the last one's.
+    #[inline(always)]
+    fn segment_near(&self, u: f64, hint: &mut usize) -> usize {
+        let b = &self.bounds;
+        let last = self.n_segments() - 1;
+        let fits = |s: usize| (s == 0 || b[s] <= u) && (s == last || u < b[s + 1]);
+        let s = *hint;
+        let s = if s <= last && fits(s) {
+            s
+        } else if s < last && fits(s + 1) {
+            s + 1
+        } else {
+            self.segment_of(u)
+        };
+        *hint = s;
+        s
+    }
+
     #[inline(always)]
     fn mix_at(&self, u: f64) -> Mix {
-        let s = self.segment_of(u);
+        self.mix_in(self.segment_of(u), u)
+    }
+
+    /// How the weights mix at `u` in segment `s`.
+    #[inline(always)]
+    fn mix_in(&self, s: usize, u: f64) -> Mix {
         let half = 0.5 * self.blend;
         let alpha = |b: f64| {
             let x = (u - (b - half)) / self.blend;
@@ -349,77 +372,6 @@ impl Model {
         }
     }
 
-    /// Output-time derivatives `m < orders` of theta at beat `u` (warp rates
-    /// `u1`, `u2`) for every joint into `out[m * joints + j]`, given the curve
-    /// values `vals` from [`Self::eval_curves`].
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn theta_point(
-        &self,
-        levels: &[f64],
-        u: f64,
-        u1: f64,
-        u2: f64,
-        orders: usize,
-        vals: &[f64],
-        out: &mut [f64],
-    ) {
-        let jn = self.joints;
-        let l_n = self.n_layers();
-        let stride = orders * jn;
-        // w = w^B + alpha (w^A - w^B); constant weights are alpha = 1, A = B.
-        let (sa, sb, alpha) = match self.mix_at(u) {
-            Mix::Const(s) => (s, s, [1.0, 0.0, 0.0]),
-            Mix::Blend { left, alpha } => (left, left + 1, alpha),
-        };
-        let (la, lb) = (
-            &levels[sa * jn..(sa + 1) * jn],
-            &levels[sb * jn..(sb + 1) * jn],
-        );
-        // theta_u^(n) = r^(n) + sum_k sum_i C(n,i) w_k^(i) d_k^(n-i), vectorised over joints.
-        let out = &mut out[..stride];
-        let r = &vals[..stride];
-        out.copy_from_slice(r);
-        let (o0, rest) = out.split_at_mut(jn);
-        let (o1, o2) = rest.split_at_mut(jn.min(rest.len()));
-        for k in 0..l_n {
-            let f = &vals[(k + 1) * stride..(k + 2) * stride];
-            let kf = k as f64;
-            let sub = if k == 0 { 1.0 } else { 0.0 };
-            let d = |n: usize, j: usize| f[n * jn + j] - sub * r[n * jn + j];
-            let w = |j: usize| {
-                let wa = (la[j] - kf).clamp(0.0, 1.0);
-                let wb = (lb[j] - kf).clamp(0.0, 1.0);
-                let dw = wa - wb;
-                [wb + alpha[0] * dw, alpha[1] * dw, alpha[2] * dw]
-            };
-            for (j, o) in o0.iter_mut().enumerate() {
-                *o += w(j)[0] * d(0, j);
-            }
-            if orders > 1 {
-                for (j, o) in o1.iter_mut().enumerate() {
-                    let w = w(j);
-                    *o += w[0] * d(1, j) + w[1] * d(0, j);
-                }
-            }
-            if orders > 2 {
-                for (j, o) in o2.iter_mut().enumerate() {
-                    let w = w(j);
-                    *o += w[0] * d(2, j) + 2.0 * w[1] * d(1, j) + w[2] * d(0, j);
-                }
-            }
-        }
-        // To output time.
-        if orders > 2 {
-            for (a2, &a1) in o2.iter_mut().zip(o1.iter()) {
-                *a2 = *a2 * u1 * u1 + a1 * u2;
-            }
-        }
-        for a1 in o1.iter_mut() {
-            *a1 *= u1;
-        }
-    }
-
     fn domain(&self) -> (f64, f64) {
         self.curves
             .iter()
@@ -428,6 +380,258 @@ impl Model {
                 let slack = 1e-9 * c.grid.spacing;
                 (lo.max(a - slack), hi.min(b + slack))
             })
+    }
+}
+
+/// The cumulative curves `S_c = f_0 + .. + f_(c-1)` (`c = 1..=L`) and the
+/// reference `S_0 = r` when its grid coarsens the finest one, refined exactly
+/// onto the finest grid: one basis then serves every curve at a point.
+struct Fine {
+    grid: Grid,
+    /// `cum[c - 1]` is `S_c`.
+    cum: Vec<Vec<f64>>,
+    reference: Option<Vec<f64>>,
+}
+
+impl Fine {
+    fn new(m: &Model) -> Self {
+        let l_n = m.n_layers();
+        let jn = m.joints;
+        let grid = m.curves[l_n].grid;
+        // S_(k+1) = refine(S_k on grid k) + f_k: one refinement per level.
+        let mut cum: Vec<Vec<f64>> = Vec::with_capacity(l_n);
+        let mut g = m.curves[1].grid;
+        cum.push(m.curves[1].coef.clone());
+        for k in 1..l_n {
+            for c in cum.iter_mut() {
+                *c = refine_raw(&g, c, jn);
+            }
+            g = g.refined();
+            let mut next = cum[k - 1].clone();
+            for (a, &x) in next.iter_mut().zip(&m.curves[k + 1].coef) {
+                *a += x;
+            }
+            cum.push(next);
+        }
+        let r = &m.curves[0];
+        let (mut g, mut coef) = (r.grid, None);
+        while g.spacing > grid.spacing && g != grid {
+            coef = Some(refine_raw(&g, coef.as_deref().unwrap_or(&r.coef), jn));
+            g = g.refined();
+        }
+        let reference = (g == grid).then(|| coef.unwrap_or_else(|| r.coef.clone()));
+        Self {
+            grid,
+            cum,
+            reference,
+        }
+    }
+}
+
+/// The output with the levels fixed, folded per segment: on segment `s`'s
+/// range, blend zones included, `theta = C_s + rho_s r` with
+/// `C_s = sum_k w_k f_k` (plus `(1 - w_0) r` when the reference folds, and
+/// then `rho_s = 0`) one cubic spline on the finest grid, and
+/// `rho_s = 1 - w_0` per joint. A point then costs one curve (two in a blend
+/// zone) instead of every layer.
+#[derive(Debug, Clone)]
+struct Baked {
+    grid: Grid,
+    fold: bool,
+    /// Per segment: first row and last interval on `grid`, block offset in `coef`.
+    span: Vec<(usize, usize, usize)>,
+    coef: Vec<f64>,
+    /// `1 - w_0`, `(segments, joints)`, when the reference does not fold.
+    rho: Vec<f64>,
+}
+
+impl Baked {
+    fn new(m: &Model, fine: &Fine, levels: &[f64]) -> Self {
+        let g = fine.grid;
+        let half = 0.5 * m.blend;
+        let s_n = m.n_segments();
+        let row = |u: f64| {
+            let x = ((u - g.origin) / g.spacing).clamp(0.0, g.n_intervals as f64);
+            (x.floor() as usize).min(g.n_intervals - 1)
+        };
+        let mut span = Vec::with_capacity(s_n);
+        let mut off = 0;
+        for s in 0..s_n {
+            // A row of slack either side absorbs round-off in `mix_at`.
+            let first = if s == 0 {
+                0
+            } else {
+                row(m.bounds[s] - half).saturating_sub(1)
+            };
+            let last = if s + 1 == s_n {
+                g.n_intervals - 1
+            } else {
+                (row(m.bounds[s + 1] + half) + 1).min(g.n_intervals - 1)
+            };
+            span.push((first, last, off));
+            off += (last + 4 - first) * m.joints;
+        }
+        let mut b = Self {
+            grid: g,
+            fold: fine.reference.is_some(),
+            span,
+            coef: vec![0.0; off],
+            rho: vec![0.0; s_n * m.joints],
+        };
+        for s in 0..s_n {
+            b.bake(m, fine, levels, s);
+        }
+        b
+    }
+
+    /// Folds segment `s`'s block at `levels`.
+    fn bake(&mut self, m: &Model, fine: &Fine, levels: &[f64], s: usize) {
+        let jn = m.joints;
+        let (first, last, off) = self.span[s];
+        let lv = &levels[s * jn..(s + 1) * jn];
+        let w0: Vec<f64> = lv.iter().map(|&a| weight(a, 0)).collect();
+        let block = &mut self.coef[off..off + (last + 4 - first) * jn];
+        let rows = first * jn..(last + 4) * jn;
+        match &fine.reference {
+            Some(r) => {
+                for (o, (x, &w)) in block
+                    .iter_mut()
+                    .zip(r[rows.clone()].iter().zip(w0.iter().cycle()))
+                {
+                    *o = (1.0 - w) * x;
+                }
+            }
+            None => {
+                block.fill(0.0);
+                for (rho, &w) in self.rho[s * jn..(s + 1) * jn].iter_mut().zip(&w0) {
+                    *rho = 1.0 - w;
+                }
+            }
+        }
+        // sum_k w_k f_k = sum_c (w_(c-1) - w_c) S_c with w_L = 0.
+        for (c, f) in fine.cum.iter().enumerate() {
+            let w: Vec<f64> = lv
+                .iter()
+                .map(|&a| {
+                    weight(a, c)
+                        - if c + 1 < fine.cum.len() {
+                            weight(a, c + 1)
+                        } else {
+                            0.0
+                        }
+                })
+                .collect();
+            if w.iter().all(|&x| x == 0.0) {
+                continue;
+            }
+            for (o, (x, &w)) in block
+                .iter_mut()
+                .zip(f[rows.clone()].iter().zip(w.iter().cycle()))
+            {
+                *o += w * x;
+            }
+        }
+    }
+
+    /// `C_s + rho_s r` at `u` (u-derivatives `< orders`) into `out[nu * joints + j]`,
+    /// with `rv` the reference's from [`OwnedCurve::eval_into`] when it does not fold.
+    #[inline(always)]
+    fn segment(&self, jn: usize, s: usize, u: f64, orders: usize, rv: &[f64], out: &mut [f64]) {
+        let g = &self.grid;
+        let x = ((u - g.origin) / g.spacing).clamp(0.0, g.n_intervals as f64);
+        let (first, last, off) = self.span[s];
+        let i = (x.floor() as usize).min(g.n_intervals - 1);
+        let t = x - i as f64;
+        let r = off + (i.clamp(first, last) - first) * jn;
+        let c = &self.coef[r..r + 4 * jn];
+        let (c0, rest) = c.split_at(jn);
+        let (c1, rest) = rest.split_at(jn);
+        let (c2, c3) = rest.split_at(jn);
+        let mut sc = 1.0;
+        for nu in 0..orders {
+            let b = basis(t, nu as u32).map(|v| v * sc);
+            spline_row(b, [c0, c1, c2, c3], &mut out[nu * jn..(nu + 1) * jn]);
+            sc /= g.spacing;
+        }
+        if !self.fold {
+            let rho = &self.rho[s * jn..(s + 1) * jn];
+            for nu in 0..orders {
+                let (o, r) = (
+                    &mut out[nu * jn..(nu + 1) * jn],
+                    &rv[nu * jn..(nu + 1) * jn],
+                );
+                for j in 0..jn {
+                    o[j] += rho[j] * r[j];
+                }
+            }
+        }
+    }
+
+    /// Output-time derivatives `m < orders` of theta at beat `u` (warp rates
+    /// `u1`, `u2`) for every joint into `out[m * joints + j]`; `tmp` holds
+    /// `2 * orders * joints` values of scratch.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn theta(
+        &self,
+        m: &Model,
+        mix: Mix,
+        u: f64,
+        u1: f64,
+        u2: f64,
+        orders: usize,
+        tmp: &mut [f64],
+        out: &mut [f64],
+    ) {
+        let jn = m.joints;
+        let stride = orders * jn;
+        let (rv, ta) = tmp[..2 * stride].split_at_mut(stride);
+        if !self.fold {
+            m.curves[0].eval_into(u, orders, jn, rv);
+        }
+        let out = &mut out[..stride];
+        match mix {
+            Mix::Const(s) => self.segment(jn, s, u, orders, rv, out),
+            Mix::Blend { left, alpha } => {
+                // theta = theta_B + alpha (theta_A - theta_B), by Leibniz; the
+                // highest order first, as it reads the lower ones.
+                self.segment(jn, left, u, orders, rv, ta);
+                self.segment(jn, left + 1, u, orders, rv, out);
+                let (o0, rest) = out.split_at_mut(jn);
+                let (o1, o2) = rest.split_at_mut(jn.min(rest.len()));
+                let (a0, a1, a2) = (
+                    &ta[..jn],
+                    &ta[jn.min(stride)..],
+                    &ta[(2 * jn).min(stride)..],
+                );
+                if orders > 2 {
+                    for j in 0..jn {
+                        let (d0, d1, d2) = (a0[j] - o0[j], a1[j] - o1[j], a2[j] - o2[j]);
+                        o2[j] += alpha[0] * d2 + 2.0 * alpha[1] * d1 + alpha[2] * d0;
+                    }
+                }
+                if orders > 1 {
+                    for j in 0..jn {
+                        let (d0, d1) = (a0[j] - o0[j], a1[j] - o1[j]);
+                        o1[j] += alpha[0] * d1 + alpha[1] * d0;
+                    }
+                }
+                for j in 0..jn {
+                    o0[j] += alpha[0] * (a0[j] - o0[j]);
+                }
+            }
+        }
+        // To output time.
+        let (_, rest) = out.split_at_mut(jn);
+        let (o1, o2) = rest.split_at_mut(jn.min(rest.len()));
+        if orders > 2 {
+            for (a2, &a1) in o2.iter_mut().zip(o1.iter()) {
+                *a2 = *a2 * u1 * u1 + a1 * u2;
+            }
+        }
+        for a1 in o1.iter_mut() {
+            *a1 *= u1;
+        }
     }
 }
 
@@ -441,6 +645,7 @@ fn weight(level: f64, k: usize) -> f64 {
 #[derive(Debug, Clone)]
 pub struct Scaled {
     model: Model,
+    baked: Baked,
     levels: Vec<f64>,
     status: Vec<Status>,
     iterations: usize,
@@ -586,38 +791,40 @@ impl Scaled {
         check_finite("tau", tau)?;
         let orders = if limits.acceleration.is_some() { 3 } else { 2 };
         let chunks = split(tau.len());
+        let inv_v: Vec<f64> = limits.velocity[..jn].iter().map(|v| 1.0 / v).collect();
+        let inv_a: Option<Vec<f64>> = limits
+            .acceleration
+            .map(|a| a[..jn].iter().map(|v| 1.0 / v).collect());
         let measure = |t: &[f64], first: usize| {
-            // Per-joint maxima (independent lanes, so the update vectorises),
-            // folded at the end.
-            let mut e = vec![[0.0f64; 3]; jn];
-            let (lower, upper, vel) = (
-                &limits.lower[..jn],
-                &limits.upper[..jn],
-                &limits.velocity[..jn],
-            );
+            // Per-joint maxima in lanes of their own, so that the updates
+            // vectorise; folded at the end.
+            let (mut ep, mut ev, mut ea) = (vec![0.0f64; jn], vec![0.0f64; jn], vec![0.0f64; jn]);
+            let (lower, upper) = (&limits.lower[..jn], &limits.upper[..jn]);
             self.each(
                 t,
                 first,
                 orders,
                 #[inline(always)]
                 |_, th| {
+                    let (q, v) = (&th[..jn], &th[jn..2 * jn]);
                     for j in 0..jn {
-                        let q = th[j];
-                        let ej = &mut e[j];
-                        ej[0] = ej[0].max(q - upper[j]).max(lower[j] - q);
-                        ej[1] = ej[1].max(th[jn + j].abs() / vel[j]);
+                        let x = (q[j] - upper[j]).max(lower[j] - q[j]);
+                        ep[j] = if x > ep[j] { x } else { ep[j] };
+                        let r = v[j].abs() * inv_v[j];
+                        ev[j] = if r > ev[j] { r } else { ev[j] };
                     }
-                    if let Some(a) = limits.acceleration {
-                        for (ej, (&x, &am)) in e.iter_mut().zip(th[2 * jn..3 * jn].iter().zip(a)) {
-                            ej[2] = ej[2].max(x.abs() / am);
+                    if let Some(ia) = &inv_a {
+                        let a = &th[2 * jn..3 * jn];
+                        for j in 0..jn {
+                            let r = a[j].abs() * ia[j];
+                            ea[j] = if r > ea[j] { r } else { ea[j] };
                         }
                     }
                 },
             )
             .map(|()| {
-                e.iter().fold([0.0f64; 3], |a, b| {
-                    [a[0].max(b[0]), a[1].max(b[1]), a[2].max(b[2])]
-                })
+                let top = |e: &[f64]| e.iter().fold(0.0f64, |a, &b| a.max(b));
+                [top(&ep), top(&ev), top(&ea)]
             })
         };
         let parts = if chunks >= tau.len() {
@@ -674,10 +881,11 @@ impl Scaled {
         let m = &self.model;
         let jn = m.joints;
         let (lo, hi) = m.domain();
-        let mut vals = vec![0.0; m.curves.len() * orders * jn];
+        let mut tmp = vec![0.0; 2 * orders * jn];
         let mut th = vec![0.0; orders * jn];
+        let (mut piece, mut seg) = (0, 0);
         for (i, &t) in tau.iter().enumerate() {
-            let [u, u1, u2, _] = m.warp.eval(t);
+            let [u, u1, u2, _] = m.warp.eval_near(t, &mut piece);
             if !(u >= lo && u <= hi) {
                 return Err(invalid(
                     "tau",
@@ -687,8 +895,9 @@ impl Scaled {
                     ),
                 ));
             }
-            m.eval_curves(u, orders, &mut vals);
-            m.theta_point(&self.levels, u, u1, u2, orders, &vals, &mut th);
+            let mix = m.mix_in(m.segment_near(u, &mut seg), u);
+            self.baked
+                .theta(m, mix, u, u1, u2, orders, &mut tmp, &mut th);
             f(i, &th);
         }
         Ok(())
@@ -755,7 +964,8 @@ fn build_points(m: &Model, opts: &Options) -> Result<Points> {
         extras.push((x - half, false));
         extras.push((x + half, false));
     }
-    for c in &m.curves {
+    // Every layer's knots are among the finest layer's (the grids halve).
+    for c in [&m.curves[0], &m.curves[m.n_layers()]] {
         let g = &c.grid;
         let k0 = ((u0 - g.origin) / g.spacing).ceil();
         let k1 = ((u1 - g.origin) / g.spacing).floor();
@@ -798,40 +1008,40 @@ fn build_points(m: &Model, opts: &Options) -> Result<Points> {
     let total = n_uni + kept.len();
     let mut tau = Vec::with_capacity(total);
     let mut u = Vec::with_capacity(total);
+    let mut d1 = Vec::with_capacity(total);
+    let mut d2 = Vec::with_capacity(total);
     let mut brk = Vec::with_capacity(total);
+    let mut owner = Vec::with_capacity(total);
+    let (mut piece, mut seg) = (0, 0);
+    // A kept point's beat is exact; a uniform one's is the warp's.
+    let mut push = |t: f64, x: Option<f64>| {
+        let w = m.warp.eval_near(t, &mut piece);
+        brk.push(x.is_some());
+        let x = x.unwrap_or(w[0]);
+        tau.push(t);
+        u.push(x);
+        d1.push(w[1]);
+        d2.push(w[2]);
+        owner.push(m.segment_near(x, &mut seg) as u32);
+    };
     let mut e = 0;
     for i in 0..n_uni {
         let t = anchor + (k_lo + i as i64) as f64 * delta;
         while e < kept.len() && kept[e].0 <= t {
-            tau.push(kept[e].0);
-            u.push(kept[e].1);
-            brk.push(true);
+            push(kept[e].0, Some(kept[e].1));
             e += 1;
         }
         let near_prev = e > 0 && t - kept[e - 1].0 < min_gap;
         let near_next = e < kept.len() && kept[e].0 - t < min_gap;
         if !(near_prev || near_next) {
-            tau.push(t);
-            u.push(m.warp.eval(t)[0]);
-            brk.push(false);
+            push(t, None);
         }
     }
     while e < kept.len() {
-        tau.push(kept[e].0);
-        u.push(kept[e].1);
-        brk.push(true);
+        push(kept[e].0, Some(kept[e].1));
         e += 1;
     }
     let n = tau.len();
-    let mut d1 = Vec::with_capacity(n);
-    let mut d2 = Vec::with_capacity(n);
-    let mut owner = Vec::with_capacity(n);
-    for (&t, &x) in tau.iter().zip(&u) {
-        let w = m.warp.eval(t);
-        d1.push(w[1]);
-        d2.push(w[2]);
-        owner.push(m.segment_of(x) as u32);
-    }
     let mut stencil = vec![[0.0; 3]; n];
     for p in 1..n.saturating_sub(1) {
         let hm = tau[p] - tau[p - 1];
@@ -914,6 +1124,8 @@ struct SegData {
     orders: usize,
     /// No lane's positions can reach the bounds here (see [`Engine::positions_clear`]).
     pos_skip: bool,
+    /// Per lane: its positions cannot reach the bounds here.
+    pos_clear: Vec<bool>,
     /// Built for all joints without neighbours' levels (reusable by the next).
     plain: bool,
     v: Vec<f64>,
@@ -935,6 +1147,7 @@ impl SegData {
             curves: 0,
             orders: 0,
             pos_skip: false,
+            pos_clear: Vec::new(),
             plain: false,
             v: Vec::new(),
             side: Vec::new(),
@@ -1076,6 +1289,27 @@ fn narrow(r: &Rows, w: [f64; 3], xlo: &mut [f64], xhi: &mut [f64]) {
     let (a0, a1, a2) = (&r.a[0][..n], &r.a[1][..n], &r.a[2][..n]);
     let (b0, b1, b2) = (&r.b[0][..n], &r.b[1][..n], &r.b[2][..n]);
     let (lo, hi, mask) = (&r.lo[..n], &r.hi[..n], &r.mask[..n]);
+    // The constraints are affine in x: where they hold at both ends of a
+    // lane's interval they hold on all of it. A pass without divisions finds
+    // whether any lane must narrow at all (at most points none binds).
+    let mut need = false;
+    for j in 0..n {
+        let a = aq[j];
+        let s = bq[j] - a;
+        let ea = w[0] * a0[j] + w[1] * a1[j] + w[2] * a2[j];
+        let eb = w[0] * (b0[j] - a0[j]) + w[1] * (b1[j] - a1[j]) + w[2] * (b2[j] - a2[j]);
+        let (x0, x1) = (xlo[j], xhi[j]);
+        let (l, h) = (lo[j], hi[j]);
+        let mut inside = true;
+        for (aa, bb) in [(a + ea, s + eb), (a - ea, s - eb)] {
+            let (g0, g1) = (aa + x0 * bb, aa + x1 * bb);
+            inside &= g0 >= l && g0 <= h && g1 >= l && g1 <= h;
+        }
+        need |= mask[j] && x0 <= x1 && !inside;
+    }
+    if !need {
+        return;
+    }
     for j in 0..n {
         let a = aq[j];
         let s = bq[j] - a;
@@ -1207,12 +1441,15 @@ impl Chain {
 
 struct Engine<'a> {
     model: &'a Model,
+    fine: &'a Fine,
     pts: &'a Points,
     orders: usize,
     search: Vec<Bounds>,
     search_lanes: LaneBounds,
     detect: Vec<Bounds>,
+    detect_lanes: LaneBounds,
     raw: Vec<Bounds>,
+    raw_lanes: LaneBounds,
     /// Per joint, a bound on the positions' overshoot term (see [`position_overshoot`]).
     pos_e: Vec<f64>,
 }
@@ -1286,8 +1523,11 @@ impl Engine<'_> {
         d.orders = orders;
         if n > 0 {
             let (ulo, uhi) = (self.pts.u[p0], self.pts.u[p1 - 1]);
-            d.pos_skip = cols.iter().all(|&j| self.positions_clear(ulo, uhi, j));
+            self.positions_clear(ulo, uhi, cols, &mut d.pos_clear);
+            d.pos_skip = d.pos_clear.iter().all(|&x| x);
         } else {
+            d.pos_clear.clear();
+            d.pos_clear.resize(cols.len(), true);
             d.pos_skip = true;
         }
         d.bounds.lo.clear();
@@ -1301,18 +1541,13 @@ impl Engine<'_> {
         // Every value is written below, so stale contents need no zeroing.
         d.v.resize(n * row, 0.0);
         d.side.clear();
+        let mut seg = s;
         for (q, p) in (p0..p1).enumerate() {
             let u = self.pts.u[p];
             let (u1, u2) = (self.pts.d1[p], self.pts.d2[p]);
-            if q >= kept {
-                if all {
-                    m.eval_curves(u, orders, &mut sc.vals);
-                } else {
-                    m.eval_cols(u, orders, cols, &mut sc.vals);
-                }
-            }
             // Own weight factor beta (and its u-derivatives) and the other segment.
-            let (side, beta, other) = match m.mix_at(u) {
+            let mix = m.mix_in(m.segment_near(u, &mut seg), u);
+            let (side, beta, other) = match mix {
                 Mix::Const(t) if t == s => (0, [1.0, 0.0, 0.0], None),
                 Mix::Const(t) => (3, [0.0, 0.0, 0.0], Some(t)),
                 Mix::Blend { left, alpha } if left + 1 == s => {
@@ -1327,13 +1562,21 @@ impl Engine<'_> {
             if q < kept {
                 continue;
             }
-            let blend = match (levels, other) {
-                (Some(lv), Some(t)) => Some((lv, t)),
-                _ => None,
+            let row0 = q * row;
+            let (lv, t) = match (levels, other) {
+                (Some(lv), Some(t)) => (lv, t),
+                _ => {
+                    self.cumulative(u, u1, u2, cols, all, &mut d.v[row0..row0 + row]);
+                    continue;
+                }
             };
+            if all {
+                m.eval_curves(u, orders, &mut sc.vals);
+            } else {
+                m.eval_cols(u, orders, cols, &mut sc.vals);
+            }
             let acc = &mut sc.acc[..stride];
             let vals = &sc.vals;
-            let row0 = q * row;
             let chain = Chain {
                 row0,
                 stride,
@@ -1342,99 +1585,149 @@ impl Engine<'_> {
                 u1,
                 u2,
             };
-            match blend {
-                None => {
-                    // S_0 = r, S_(k+1) = f_0 + ... + f_k.
-                    acc.copy_from_slice(&vals[..stride]);
-                    chain.write(&mut d.v, acc, 0);
-                    acc.copy_from_slice(&vals[stride..2 * stride]);
-                    chain.write(&mut d.v, acc, 1);
-                    for k in 1..l_n {
-                        let f = &vals[(k + 1) * stride..(k + 2) * stride];
-                        for (a, &x) in acc.iter_mut().zip(f) {
-                            *a += x;
-                        }
-                        chain.write(&mut d.v, acc, k + 1);
-                    }
+            // Neighbours' levels blended in.
+            let gamma = [1.0 - beta[0], -beta[1], -beta[2]];
+            let r = &vals[..stride];
+            // d_k^(n) for joint j.
+            let dk = |k: usize, nn: usize, j: usize| {
+                let x = vals[(k + 1) * stride + nn * jn + j];
+                if k == 0 {
+                    x - r[nn * jn + j]
+                } else {
+                    x
                 }
-                Some((lv, t)) => {
-                    let gamma = [1.0 - beta[0], -beta[1], -beta[2]];
-                    let r = &vals[..stride];
-                    // d_k^(n) for joint j.
-                    let dk = |k: usize, nn: usize, j: usize| {
-                        let x = vals[(k + 1) * stride + nn * jn + j];
-                        if k == 0 {
-                            x - r[nn * jn + j]
-                        } else {
-                            x
-                        }
-                    };
-                    // Leibniz: (c * d)^(n) for a weight factor c(u).
-                    let mixed = |c: &[f64; 3], k: usize, nn: usize, j: usize| match nn {
-                        0 => c[0] * dk(k, 0, j),
-                        1 => c[0] * dk(k, 1, j) + c[1] * dk(k, 0, j),
-                        _ => c[0] * dk(k, 2, j) + 2.0 * c[1] * dk(k, 1, j) + c[2] * dk(k, 0, j),
-                    };
-                    for j in 0..jn {
-                        for nn in 0..orders {
-                            let mut x = r[nn * jn + j];
-                            for k in 0..l_n {
-                                let wo = weight(lv[t * m.joints + cols[j]], k);
-                                if wo != 0.0 {
-                                    x += wo * mixed(&gamma, k, nn, j);
-                                }
-                            }
-                            acc[nn * jn + j] = x;
-                        }
-                    }
-                    chain.write(&mut d.v, acc, 0);
+            };
+            // Leibniz: (c * d)^(n) for a weight factor c(u).
+            let mixed = |c: &[f64; 3], k: usize, nn: usize, j: usize| match nn {
+                0 => c[0] * dk(k, 0, j),
+                1 => c[0] * dk(k, 1, j) + c[1] * dk(k, 0, j),
+                _ => c[0] * dk(k, 2, j) + 2.0 * c[1] * dk(k, 1, j) + c[2] * dk(k, 0, j),
+            };
+            for j in 0..jn {
+                for nn in 0..orders {
+                    let mut x = r[nn * jn + j];
                     for k in 0..l_n {
-                        for j in 0..jn {
-                            for nn in 0..orders {
-                                acc[nn * jn + j] += mixed(&beta, k, nn, j);
-                            }
+                        let wo = weight(lv[t * m.joints + cols[j]], k);
+                        if wo != 0.0 {
+                            x += wo * mixed(&gamma, k, nn, j);
                         }
-                        chain.write(&mut d.v, acc, k + 1);
+                    }
+                    acc[nn * jn + j] = x;
+                }
+            }
+            chain.write(&mut d.v, acc, 0);
+            for k in 0..l_n {
+                for j in 0..jn {
+                    for nn in 0..orders {
+                        acc[nn * jn + j] += mixed(&beta, k, nn, j);
                     }
                 }
+                chain.write(&mut d.v, acc, k + 1);
             }
         }
     }
 
+    /// `S_c` (`c = 0..=L`, [`Fine`]) of the lanes `cols` at beat `u` (warp
+    /// rates `u1`, `u2`) into `out[(c * orders + m) * lanes + lane]`, in
+    /// output time: the chain rule is folded into the basis weights.
+    #[inline(always)]
+    fn cumulative(&self, u: f64, u1: f64, u2: f64, cols: &[usize], all: bool, out: &mut [f64]) {
+        let (jn, orders) = (self.model.joints, self.orders);
+        let w = cols.len();
+        let weights = |g: &Grid| {
+            let x = ((u - g.origin) / g.spacing).clamp(0.0, g.n_intervals as f64);
+            let i = (x.floor() as usize).min(g.n_intervals - 1);
+            let t = x - i as f64;
+            let h = g.spacing;
+            let (b0, b1) = (basis(t, 0), basis(t, 1).map(|v| v / h));
+            let b2 = basis(t, 2).map(|v| v / (h * h));
+            let mut b = [[0.0; 4]; 3];
+            for r in 0..4 {
+                b[0][r] = b0[r];
+                b[1][r] = b1[r] * u1;
+                b[2][r] = b2[r] * u1 * u1 + b1[r] * u2;
+            }
+            (i, b)
+        };
+        let put = |i: usize, b: &[[f64; 4]; 3], coef: &[f64], c: usize, out: &mut [f64]| {
+            let rows = &coef[i * jn..(i + 4) * jn];
+            let (c0, rest) = rows.split_at(jn);
+            let (c1, rest) = rest.split_at(jn);
+            let (c2, c3) = rest.split_at(jn);
+            for (mm, bm) in b.iter().enumerate().take(orders) {
+                let o = &mut out[(c * orders + mm) * w..(c * orders + mm + 1) * w];
+                if all {
+                    spline_row(*bm, [c0, c1, c2, c3], o);
+                } else {
+                    for (o, &j) in o.iter_mut().zip(cols) {
+                        *o = bm[0] * c0[j] + bm[1] * c1[j] + bm[2] * c2[j] + bm[3] * c3[j];
+                    }
+                }
+            }
+        };
+        let fine = self.fine;
+        let (i, b) = weights(&fine.grid);
+        match &fine.reference {
+            Some(r) => put(i, &b, r, 0, out),
+            None => {
+                let r = &self.model.curves[0];
+                let (ri, rb) = weights(&r.grid);
+                put(ri, &rb, &r.coef, 0, out);
+            }
+        }
+        for (c, coef) in fine.cum.iter().enumerate() {
+            put(i, &b, coef, c + 1, out);
+        }
+    }
+
     /// Whether joint `j`'s positions stay clear of its search bounds on
-    /// `[ulo, uhi]` at every level and blend: by the convex hull of the
-    /// coefficients there, theta lies between `min r + sum_k min(0, min d_k)`
-    /// and `max r + sum_k max(0, max d_k)`, and the overshoot term is bounded.
-    fn positions_clear(&self, ulo: f64, uhi: f64, j: usize) -> bool {
-        let m = self.model;
-        let jn = m.joints;
-        let hull = |c: &OwnedCurve| {
-            let g = &c.grid;
+    /// `[ulo, uhi]` at every level and blend: theta is pointwise a convex
+    /// combination of the cumulative curves `S_0 = r`,
+    /// `S_c = f_0 + .. + f_(c-1)` (a blend mixes two such), each inside the
+    /// hull of its coefficients there on the finest grid, and the overshoot
+    /// term is bounded.
+    fn positions_clear(&self, ulo: f64, uhi: f64, cols: &[usize], out: &mut Vec<bool>) {
+        let jn = self.model.joints;
+        let (mut lo, mut hi) = (vec![f64::INFINITY; jn], vec![f64::NEG_INFINITY; jn]);
+        let hull = |g: &Grid, coef: &[f64], lo: &mut [f64], hi: &mut [f64]| {
             let row = |u: f64| {
                 let x = ((u - g.origin) / g.spacing).clamp(0.0, g.n_intervals as f64);
                 (x.floor() as usize).min(g.n_intervals - 1)
             };
-            let (r0, r1) = (row(ulo), row(uhi) + 3);
-            (r0..=r1).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), r| {
-                let v = c.coef[r * jn + j];
-                (lo.min(v), hi.max(v))
-            })
+            for r in row(ulo)..=row(uhi) + 3 {
+                let v = &coef[r * jn..(r + 1) * jn];
+                for j in 0..jn {
+                    lo[j] = lo[j].min(v[j]);
+                    hi[j] = hi[j].max(v[j]);
+                }
+            }
         };
-        let (rlo, rhi) = hull(&m.curves[0]);
-        let (mut lo, mut hi) = (rlo, rhi);
-        for (k, c) in m.curves[1..].iter().enumerate() {
-            let (flo, fhi) = hull(c);
-            let (dlo, dhi) = if k == 0 {
-                (flo - rhi, fhi - rlo)
-            } else {
-                (flo, fhi)
-            };
-            lo += dlo.min(0.0);
-            hi += dhi.max(0.0);
+        let fine = self.fine;
+        let g = &fine.grid;
+        match &fine.reference {
+            Some(r) => hull(g, r, &mut lo, &mut hi),
+            None => {
+                let r = &self.model.curves[0];
+                hull(&r.grid, &r.coef, &mut lo, &mut hi);
+            }
         }
-        let b = &self.search[j];
-        let e = self.pos_e[j];
-        lo - e > b.lo[0] && hi + e < b.hi[0]
+        let x = |u: f64| ((u - g.origin) / g.spacing).clamp(0.0, g.n_intervals as f64);
+        let r0 = (x(ulo).floor() as usize).min(g.n_intervals - 1);
+        let r1 = (x(uhi).floor() as usize).min(g.n_intervals - 1) + 3;
+        for r in r0..=r1 {
+            for f in &fine.cum {
+                let v = &f[r * jn..(r + 1) * jn];
+                for j in 0..jn {
+                    lo[j] = lo[j].min(v[j]);
+                    hi[j] = hi[j].max(v[j]);
+                }
+            }
+        }
+        out.clear();
+        out.extend(cols.iter().map(|&j| {
+            let (b, e) = (&self.search[j], self.pos_e[j]);
+            lo[j] - e > b.lo[0] && hi[j] + e < b.hi[0]
+        }));
     }
 
     /// The one or two stencils (local centre, weights) for local point `q`
@@ -1600,13 +1893,18 @@ impl Engine<'_> {
     /// combinations of those of `S_k` and `S_(k+1)`, so if every `S_c` keeps
     /// clear of the bounds, so does every level.
     #[inline(always)]
-    fn positions_bind(&self, d: &SegData, mask: &[bool], out: &mut [bool]) {
+    fn positions_bind(&self, d: &SegData, mask: &[bool], lanes: &[bool], out: &mut [bool]) {
         let jn = d.cols.len();
         let l_n = self.model.n_layers();
         let b = &d.bounds;
         let out = &mut out[..jn];
         out.fill(false);
         if d.pos_skip {
+            return;
+        }
+        let lanes: Vec<bool> = (0..jn).map(|j| lanes[j] && !d.pos_clear[j]).collect();
+        let spans = spans(&lanes);
+        if spans.is_empty() {
             return;
         }
         let (lo, hi) = (&b.lo[..jn], &b.hi[..jn]);
@@ -1618,7 +1916,18 @@ impl Engine<'_> {
                 for cc in 0..=l_n {
                     let sv = |qq: usize| &d.v[d.at(qq, cc, 0)..][..jn];
                     let (f, a0, a1, a2) = (sv(q), sv(cm), sv(c), sv(cp));
-                    bind_row(f, [a0, a1, a2], w, lo, hi, mrow, out);
+                    for &(j0, j1) in &spans {
+                        let r = j0..j1;
+                        bind_row(
+                            &f[r.clone()],
+                            [&a0[r.clone()], &a1[r.clone()], &a2[r.clone()]],
+                            w,
+                            &lo[r.clone()],
+                            &hi[r.clone()],
+                            &mrow[r.clone()],
+                            &mut out[r],
+                        );
+                    }
                 }
             }
         }
@@ -1644,7 +1953,7 @@ impl Engine<'_> {
         let mut fresh = want.to_vec();
         let mut ok = vec![false; jn];
         let mut pos = vec![false; jn];
-        self.positions_bind(d, mask, &mut pos);
+        let mut pos_known = false;
         for j in 0..jn {
             if want[j] {
                 let cap = caps[j].clamp(0.0, l_n as f64);
@@ -1672,6 +1981,11 @@ impl Engine<'_> {
                 if !(0..jn).any(|j| pending[j] && layer[j] == k) {
                     continue;
                 }
+            }
+            if !pos_known {
+                // Only for the joints that missed their cap (the first time here).
+                self.positions_bind(d, mask, &pending, &mut pos);
+                pos_known = true;
             }
             let here_pos = (0..jn).any(|j| pending[j] && layer[j] == k && pos[j]);
             let orders = [here_pos, true, true];
@@ -1916,60 +2230,54 @@ impl Engine<'_> {
 
     /// The trajectory at `levels` on check points `p0..p1`, into
     /// `g[(q * orders + m) * joints + j]`.
-    fn direct(&self, levels: &[f64], p0: usize, p1: usize, sc: &mut Scratch, g: &mut Vec<f64>) {
-        fast_or_plain!(self.direct_fast / direct_impl(levels, p0, p1, sc, g))
+    fn direct(&self, baked: &Baked, p0: usize, p1: usize, sc: &mut Scratch, g: &mut Vec<f64>) {
+        fast_or_plain!(self.direct_fast / direct_impl(baked, p0, p1, sc, g))
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn direct_fast(
         &self,
-        levels: &[f64],
+        baked: &Baked,
         p0: usize,
         p1: usize,
         sc: &mut Scratch,
         g: &mut Vec<f64>,
     ) {
-        self.direct_impl(levels, p0, p1, sc, g);
+        self.direct_impl(baked, p0, p1, sc, g);
     }
 
     #[inline(always)]
-    fn direct_impl(
-        &self,
-        levels: &[f64],
-        p0: usize,
-        p1: usize,
-        sc: &mut Scratch,
-        g: &mut Vec<f64>,
-    ) {
+    fn direct_impl(&self, baked: &Baked, p0: usize, p1: usize, sc: &mut Scratch, g: &mut Vec<f64>) {
         let jn = self.model.joints;
         let w = self.orders * jn;
         g.clear();
         g.resize((p1 - p0) * w, 0.0);
+        let mut seg = 0;
         for (p, out) in (p0..p1).zip(g.chunks_exact_mut(w)) {
             let u = self.pts.u[p];
-            self.model.eval_curves(u, self.orders, &mut sc.vals);
-            self.model.theta_point(
-                levels,
+            baked.theta(
+                self.model,
+                self.model.mix_in(self.model.segment_near(u, &mut seg), u),
                 u,
                 self.pts.d1[p],
                 self.pts.d2[p],
                 self.orders,
-                &sc.vals,
+                &mut sc.vals,
                 out,
             );
         }
     }
 
     /// Calls `found(p, j, m, value, bound, excess)` for every check point
-    /// `p` and joint `j` (not `skip(p, j)`) where `g` from [`Self::direct`]
-    /// breaks `bounds`.
+    /// `p`, order `m` and joint `j` (not `skip(p, j)`) where `g` from
+    /// [`Self::direct`] breaks `bounds`.
     fn violations(
         &self,
         g: &[f64],
         p0: usize,
         p1: usize,
-        bounds: &[Bounds],
+        bounds: &LaneBounds,
         skip: impl Fn(usize, usize) -> bool,
         found: impl FnMut(usize, usize, usize, f64, f64, f64),
     ) {
@@ -1984,7 +2292,7 @@ impl Engine<'_> {
         g: &[f64],
         p0: usize,
         p1: usize,
-        bounds: &[Bounds],
+        bounds: &LaneBounds,
         skip: impl Fn(usize, usize) -> bool,
         found: impl FnMut(usize, usize, usize, f64, f64, f64),
     ) {
@@ -1998,38 +2306,47 @@ impl Engine<'_> {
         g: &[f64],
         p0: usize,
         p1: usize,
-        bounds: &[Bounds],
+        bounds: &LaneBounds,
         skip: impl Fn(usize, usize) -> bool,
         mut found: impl FnMut(usize, usize, usize, f64, f64, f64),
     ) {
         let jn = self.model.joints;
         let orders = self.orders;
         let n = p1 - p0;
-        let at = |q: usize, m: usize, j: usize| g[(q * orders + m) * jn + j];
+        let mut e = vec![0.0f64; jn];
         for q in 0..n {
             let p = p0 + q;
             let (sts, ns) = self.stencils(p0, n, q);
-            for (j, bnd) in bounds.iter().enumerate() {
-                for m in 0..orders {
-                    if !bnd.active(m) {
-                        continue;
+            for m in 0..orders {
+                let row = |qq: usize| &g[(qq * orders + m) * jn..][..jn];
+                let f = row(q);
+                let (lo, hi) = (&bounds.lo[m * jn..][..jn], &bounds.hi[m * jn..][..jn]);
+                e.fill(0.0);
+                for &(c, w) in &sts[..ns] {
+                    let (cm, cp) = (c.saturating_sub(1), (c + 1).min(n - 1));
+                    let (a0, a1, a2) = (row(cm), row(c), row(cp));
+                    for j in 0..jn {
+                        e[j] = e[j].max((w[0] * a0[j] + w[1] * a1[j] + w[2] * a2[j]).abs());
                     }
-                    let f = at(q, m, j);
-                    let e = sts[..ns].iter().fold(0.0f64, |e, &(c, w)| {
-                        let (cm, cp) = (c.saturating_sub(1), (c + 1).min(n - 1));
-                        e.max(
-                            (w[0] * at(cm, m, j) + w[1] * at(c, m, j) + w[2] * at(cp, m, j)).abs(),
-                        )
-                    });
-                    let up = f + e - bnd.hi[m];
-                    let down = bnd.lo[m] - (f - e);
+                }
+                // Vectorised detection first: violations are rare.
+                let mut any = false;
+                for j in 0..jn {
+                    any |= (f[j] + e[j] > hi[j]) | (f[j] - e[j] < lo[j]);
+                }
+                if !any {
+                    continue;
+                }
+                for j in 0..jn {
+                    let up = f[j] + e[j] - hi[j];
+                    let down = lo[j] - (f[j] - e[j]);
                     if (up > 0.0 || down > 0.0) && !skip(p, j) {
                         let (excess, limit) = if up >= down {
-                            (up, bnd.hi[m])
+                            (up, hi[j])
                         } else {
-                            (down, bnd.lo[m])
+                            (down, lo[j])
                         };
-                        found(p, j, m, f, limit, excess);
+                        found(p, j, m, f[j], limit, excess);
                     }
                 }
             }
@@ -2182,6 +2499,17 @@ pub fn scale(
     let mut curves = vec![validate_curve("reference", None, reference, joints)?];
     for (k, c) in layers.iter().enumerate() {
         curves.push(validate_curve("layers", Some(k), c, joints)?);
+        if k > 0 && c.grid != layers[k - 1].grid.refined() {
+            return Err(invalid(
+                "layers",
+                format!(
+                    "layer {k}'s grid {:?} is not layer {}'s halved ({:?})",
+                    c.grid,
+                    k - 1,
+                    layers[k - 1].grid.refined()
+                ),
+            ));
+        }
     }
     validate_limits(limits, joints)?;
     if boundaries.len() < 2 {
@@ -2257,14 +2585,18 @@ pub fn scale(
             })
             .collect()
     };
+    let fine = Fine::new(&model);
     let eng = Engine {
         model: &model,
+        fine: &fine,
         pts: &pts,
         orders,
         search: bounds_at(options.margin),
         search_lanes: LaneBounds::new(&bounds_at(options.margin)),
         detect: bounds_at(0.5 * options.margin),
+        detect_lanes: LaneBounds::new(&bounds_at(0.5 * options.margin)),
         raw: bounds_at(0.0),
+        raw_lanes: LaneBounds::new(&bounds_at(0.0)),
         pos_e: position_overshoot(&model, &pts),
     };
     let s_n = model.n_segments();
@@ -2298,6 +2630,7 @@ pub fn scale(
     // Blend iterations: check every blend zone whose levels differ on the
     // final trajectory; the larger level owns a violation and is searched
     // again with its neighbours fixed.
+    let mut baked = Baked::new(&model, &fine, &levels);
     let infeasible =
         |st: &[Status], s: usize, j: usize| matches!(st[s * joints + j], Status::Infeasible(_));
     let mut dirty: Vec<bool> = (0..=s_n)
@@ -2328,12 +2661,12 @@ pub fn scale(
         // (segment, joint) pairs that own a violation.
         let check = |i: usize, sc: &mut Scratch, g: &mut Vec<f64>, marks: &mut Vec<usize>| {
             let (p0, p1) = eng.zone(i);
-            eng.direct(&levels, p0, p1, sc, g);
+            eng.direct(&baked, p0, p1, sc, g);
             eng.violations(
                 g,
                 p0,
                 p1,
-                &eng.detect,
+                &eng.detect_lanes,
                 #[inline(always)]
                 |p, j| infeasible(&status, pts.owner[p] as usize, j),
                 #[inline(always)]
@@ -2450,6 +2783,7 @@ pub fn scale(
                 }
             }
             if changed {
+                baked.bake(&model, &fine, &levels, s);
                 if s > 0 {
                     dirty[s] = true;
                 }
@@ -2468,12 +2802,12 @@ pub fn scale(
         let mut p0 = 0;
         while p0 < n {
             let p1 = (p0 + step).min(n);
-            eng.direct(&levels, p0, p1, &mut sc, &mut g);
+            eng.direct(&baked, p0, p1, &mut sc, &mut g);
             eng.violations(
                 &g,
                 p0,
                 p1,
-                &eng.raw,
+                &eng.raw_lanes,
                 #[inline(always)]
                 |p, j| infeasible(&status, pts.owner[p] as usize, j),
                 |p, j, m, value, limit, excess| {
@@ -2506,8 +2840,10 @@ pub fn scale(
         }
     }
 
+    drop(eng);
     Ok(Scaled {
         model,
+        baked,
         levels,
         status,
         iterations,

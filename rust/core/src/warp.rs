@@ -135,6 +135,31 @@ impl TimeWarp {
             return [n as f64 + (tau - tn) * r, r, 0.0, 0.0];
         }
         let i = (self.times.partition_point(|&t| t <= tau) - 1).min(n - 1);
+        self.piece(i, tau)
+    }
+
+    /// [`Self::eval`] for queries in order: `hint` (any value at first) is
+    /// the piece of the last one, so the next is found without a search.
+    #[inline]
+    pub fn eval_near(&self, tau: f64, hint: &mut usize) -> [f64; 4] {
+        let n = self.pieces.len();
+        let t = &self.times;
+        let i = *hint;
+        let i = if i < n && t[i] <= tau && tau < t[i + 1] {
+            i
+        } else if i + 1 < n && t[i + 1] <= tau && tau < t[i + 2] {
+            i + 1
+        } else if tau >= t[0] && tau < t[n] {
+            (t.partition_point(|&x| x <= tau) - 1).min(n - 1)
+        } else {
+            return self.eval(tau);
+        };
+        *hint = i;
+        self.piece(i, tau)
+    }
+
+    #[inline(always)]
+    fn piece(&self, i: usize, tau: f64) -> [f64; 4] {
         let h = self.times[i + 1] - self.times[i];
         let s = (tau - self.times[i]) / h;
         let c = &self.pieces[i];
