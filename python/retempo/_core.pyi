@@ -51,6 +51,12 @@ def fit_hierarchy(
 def refine(
     coefficients: NDArray[np.float64], origin: float, spacing: float
 ) -> NDArray[np.float64]: ...
+def segment_energy(
+    coefficients: NDArray[np.float64],
+    origin: float,
+    spacing: float,
+    boundaries: NDArray[np.float64],
+) -> NDArray[np.float64]: ...
 def quintic_alpha(x: NDArray[np.float64], nu: int = 0) -> NDArray[np.float64]: ...
 
 # Motion capture readers (retempo.motion): file bytes in, dicts of lists and float64 arrays out.

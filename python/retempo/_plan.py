@@ -57,12 +57,18 @@ class Plan:
 
     def assemble(self, scaled_positions: FloatArray) -> JointTrajectory:
         """A :class:`JointTrajectory` at :attr:`times` over :attr:`output_names`,
-        with the scaled joints from ``scaled_positions`` and the rest held."""
-        out = np.repeat(self.held[None, :], self.times.shape[0], axis=0)
-        out[:, self.scaled_columns] = scaled_positions
+        with the scaled joints from ``scaled_positions`` and the rest held.
+        ``scaled_positions`` must be the caller's own fresh array: when it
+        already covers every column it is taken over, not copied."""
+        cols = self.scaled_columns
+        if np.array_equal(cols, np.arange(len(self.output_names))):
+            out = np.ascontiguousarray(scaled_positions, dtype=np.float64)
+        else:
+            out = np.repeat(self.held[None, :], self.times.shape[0], axis=0)
+            out[:, cols] = scaled_positions
         if self.times[0] == 0.0:
-            return JointTrajectory(out, self.output_names, rate=self.rate)
-        return JointTrajectory(out, self.output_names, times=self.times)
+            return JointTrajectory._adopt(out, self.output_names, rate=self.rate)
+        return JointTrajectory._adopt(out, self.output_names, times=self.times)
 
 
 def resolve(

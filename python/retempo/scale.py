@@ -238,7 +238,7 @@ def keypose_hierarchy(
 
     Returns ``(hierarchy, pinned mask, reference coefficients, origin, spacing)``.
     """
-    values = np.stack([np.interp(kp, u, q[:, j]) for j in range(q.shape[1])], axis=1)
+    values = _interp_rows(kp, u, q)
     if room is not None:
         values = np.clip(values, lim.lower + 2 * room, lim.upper - 2 * room)
     pinned = _pinnable(kp)
@@ -267,11 +267,17 @@ def _boundaries(lo: float, hi: float, blend: float, per_beat: int) -> FloatArray
         b = np.delete(b, 1)
     while b.size > 2 and b[-1] - b[-2] < max(0.5, blend):
         b = np.delete(b, -2)
-    parts = [b[:1]]
-    for a, c in zip(b[:-1], b[1:], strict=True):
-        n = max(1, min(math.floor((c - a) * per_beat + 1e-9), math.floor((c - a) / blend + 1e-9)))
-        parts.append(np.linspace(a, c, n + 1)[1:])
-    return np.concatenate(parts)
+    a, c = b[:-1], b[1:]
+    n = np.maximum(
+        1,
+        np.minimum(np.floor((c - a) * per_beat + 1e-9), np.floor((c - a) / blend + 1e-9)),
+    ).astype(int)
+    # Each interval [a, c] in n equal parts, as np.linspace would.
+    seg = np.repeat(np.arange(a.size), n)
+    k = np.arange(seg.size) - np.repeat(np.cumsum(n) - n, n) + 1
+    inner = a[seg] + k * ((c - a) / n)[seg]
+    inner[np.cumsum(n) - 1] = c
+    return np.concatenate([b[:1], inner])
 
 
 def _sample_weights(u: FloatArray, kp: FloatArray, levels: int, window: float, sparse: float):
@@ -340,6 +346,16 @@ def _reference(
     return np.ascontiguousarray(ref.coefficients), lo, coarse.spacing / sub
 
 
+def _interp_rows(x: Any, xp: FloatArray, fp: FloatArray) -> FloatArray:
+    """``np.interp`` of every column of ``fp`` (rows at the increasing ``xp``) at ``x``."""
+    x = np.clip(np.asarray(x, dtype=float), xp[0], xp[-1])
+    i = np.clip(np.searchsorted(xp, x, side="right") - 1, 0, max(xp.size - 2, 0))
+    if xp.size == 1:
+        return np.repeat(fp[:1], x.size, axis=0)
+    t = ((x - xp[i]) / (xp[i + 1] - xp[i]))[:, None]
+    return fp[i] + t * (fp[i + 1] - fp[i])
+
+
 def _measure(plan: Plan, scaled: Any) -> tuple[float, float, float | None]:
     t0, t1 = plan.times[0], plan.times[-1]
     n = max(2, (plan.times.size - 1) * _DENSE + 1)
@@ -355,26 +371,14 @@ def _measure(plan: Plan, scaled: Any) -> tuple[float, float, float | None]:
     )
 
 
-_GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(4)
-
-
 def _retained(hier: Hierarchy, weights: FloatArray, boundaries: FloatArray) -> FloatArray:
     """Per layer, sum_s,j w E / sum_s,j E with E the layer's energy in segment s
-    (the integral of its square over the segment, exact: 4-point Gauss-Legendre
-    on every piece between knots and boundaries, where it is a cubic)."""
+    (the integral of its square over the segment, exact)."""
     out = np.ones(hier.levels)
-    lo, hi = boundaries[0], boundaries[-1]
+    b = np.ascontiguousarray(boundaries, dtype=float)
     for k, layer in enumerate(hier.layers):
-        h, o = layer.spacing, layer.origin
-        knots = o + h * np.arange(math.ceil((lo - o) / h), math.floor((hi - o) / h) + 1)
-        cuts = np.union1d(boundaries, knots[(knots > lo) & (knots < hi)])
-        mid, half = 0.5 * (cuts[1:] + cuts[:-1]), 0.5 * np.diff(cuts)
-        u = (mid[:, None] + half[:, None] * _GAUSS_X[None, :]).ravel()
-        f2 = (layer(u) ** 2).reshape(mid.size, _GAUSS_X.size, -1)
-        piece = np.einsum("g,pgj->pj", _GAUSS_W, f2) * half[:, None]
-        # Pieces in order; each segment starts at its boundary's piece.
-        first = np.searchsorted(cuts, boundaries[:-1])
-        e = np.add.reduceat(piece, first, axis=0)
+        c = np.ascontiguousarray(layer.coefficients)
+        e = _core.segment_energy(c, layer.origin, layer.spacing, b)
         den = float(np.sum(e))
         out[k] = float(np.sum(weights[:, k] * e)) / den if den > 0 else 1.0
     return out
@@ -544,13 +548,7 @@ def scale(
     pos, vel, acc = _measure(plan, scaled)
     kp_out = scaled.beat_times(kp) if kp.size else np.zeros(0)
     if kp.size:
-        original = np.stack(
-            [
-                np.interp(plan.source.to_time(kp), plan.trajectory.times, src[:, j])
-                for j in range(src.shape[1])
-            ],
-            axis=1,
-        )
+        original = _interp_rows(plan.source.to_time(kp), plan.trajectory.times, src)
         kp_err = np.abs(scaled.evaluate(kp_out, 0) - original).max(axis=1)
     else:
         kp_err = np.zeros(0)

@@ -76,6 +76,11 @@ class JointTrajectory:
         rate: float | None = None,
         times: Any = None,
     ) -> None:
+        self._setup(positions, joint_names, rate, times, copy=True)
+
+    def _setup(
+        self, positions: Any, joint_names: Sequence[str], rate: Any, times: Any, *, copy: bool
+    ) -> None:
         q = as_float_array("positions", positions, 2)
         check_finite("positions", q)
         if isinstance(joint_names, str):
@@ -113,12 +118,28 @@ class JointTrajectory:
                     f" <= times[{i}] = {t[i]}"
                 )
             self._rate = None
-        q = q.copy()
+        if copy:
+            q = q.copy()
         q.flags.writeable = False
         t.flags.writeable = False
         self._positions: FloatArray = q
         self._times: FloatArray = t
         self._names = names
+
+    @classmethod
+    def _adopt(
+        cls,
+        positions: FloatArray,
+        joint_names: Sequence[str],
+        *,
+        rate: float | None = None,
+        times: Any = None,
+    ) -> JointTrajectory:
+        """The constructor for a fresh C-contiguous float64 array that nothing
+        else holds: it is taken over (made read-only) instead of copied."""
+        self = cls.__new__(cls)
+        self._setup(positions, joint_names, rate, times, copy=False)
+        return self
 
     # -- properties ---------------------------------------------------------------
     @property

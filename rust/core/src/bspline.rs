@@ -621,6 +621,77 @@ pub fn evaluate_layers(
     )
 }
 
+/// Per segment `[b_s, b_(s+1)]` and channel, the integral of the spline's
+/// square, `(boundaries.len() - 1, channels)` row-major into `out`: exact, by
+/// 4-point Gauss-Legendre on every piece between knots and boundaries, where
+/// the square is a polynomial of degree 6. `boundaries` must increase and lie
+/// in the domain.
+pub fn segment_energy(
+    grid: &Grid,
+    coefficients: &[f64],
+    channels: usize,
+    boundaries: &[f64],
+    out: &mut [f64],
+) -> Result<()> {
+    const X: [f64; 4] = [
+        -0.861_136_311_594_052_6,
+        -0.339_981_043_584_856_3,
+        0.339_981_043_584_856_3,
+        0.861_136_311_594_052_6,
+    ];
+    const W: [f64; 4] = [
+        0.347_854_845_137_453_8,
+        0.652_145_154_862_546_1,
+        0.652_145_154_862_546_1,
+        0.347_854_845_137_453_8,
+    ];
+    check_coefficients(grid, coefficients, channels)?;
+    if boundaries.len() < 2 {
+        return Err(invalid("boundaries", "need at least 2 (one segment)"));
+    }
+    check_len("out", out.len(), (boundaries.len() - 1) * channels)?;
+    for (i, &b) in boundaries.iter().enumerate() {
+        grid.locate("boundaries", i, b)?;
+        if i > 0 && b <= boundaries[i - 1] {
+            return Err(invalid(
+                "boundaries",
+                format!(
+                    "must increase: boundaries[{i}] = {b} <= boundaries[{}]",
+                    i - 1
+                ),
+            ));
+        }
+    }
+    let (o, h, n) = (grid.origin, grid.spacing, grid.n_intervals);
+    let cell = |u: f64| (((u - o) / h).floor().max(0.0) as usize).min(n - 1);
+    let ch = channels;
+    for (s, e) in out.chunks_exact_mut(ch).enumerate() {
+        let (a, b) = (boundaries[s], boundaries[s + 1]);
+        e.fill(0.0);
+        for i in cell(a)..=cell(b) {
+            let x0 = a.max(o + i as f64 * h);
+            let x1 = b.min(o + (i + 1) as f64 * h);
+            if x1 <= x0 {
+                continue;
+            }
+            let (mid, half) = (0.5 * (x0 + x1), 0.5 * (x1 - x0));
+            let c = &coefficients[i * ch..(i + 4) * ch];
+            for (&x, &w) in X.iter().zip(&W) {
+                let t = ((mid + half * x - o) / h - i as f64).clamp(0.0, 1.0);
+                let bs = basis(t, 0);
+                for (j, ej) in e.iter_mut().enumerate() {
+                    let f = bs[0] * c[j]
+                        + bs[1] * c[ch + j]
+                        + bs[2] * c[2 * ch + j]
+                        + bs[3] * c[3 * ch + j];
+                    *ej += w * half * f * f;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Exact dyadic refinement: coefficients of the same curve on the grid with
 /// half the spacing (`2n + 3` rows). From the two-scale relation of the cubic
 /// B-spline, `M(x) = sum_k a_k M(2x - k)` with `a = (1, 4, 6, 4, 1) / 8`.
@@ -746,6 +817,36 @@ pub fn quintic_alpha(x: f64, nu: u32) -> f64 {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn segment_energy_integrates_the_square() {
+        // A cubic over three intervals; segments cut inside them.
+        let g = Grid::new(-1.0, 0.5, 6).unwrap();
+        let c: Vec<f64> = (0..9).flat_map(|r| [(r as f64 * 0.7).sin(), 1.0]).collect();
+        let b = [-1.0, -0.8, 0.1, 0.25, 2.0];
+        let mut e = vec![0.0; 8];
+        segment_energy(&g, &c, 2, &b, &mut e).unwrap();
+        // A fine midpoint rule on the evaluated curve.
+        for s in 0..4 {
+            let m = 20000;
+            let du = (b[s + 1] - b[s]) / m as f64;
+            let u: Vec<f64> = (0..m).map(|k| b[s] + (k as f64 + 0.5) * du).collect();
+            let mut f = vec![0.0; 2 * m];
+            evaluate(&g, &c, 2, &u, 0, &mut f).unwrap();
+            for j in 0..2 {
+                let want: f64 = (0..m).map(|k| f[2 * k + j].powi(2) * du).sum();
+                assert!(
+                    (e[2 * s + j] - want).abs() < 1e-8,
+                    "{s} {j}: {} vs {want}",
+                    e[2 * s + j]
+                );
+            }
+        }
+        // A constant channel of 1 integrates to the segment length.
+        assert!((e[3] - 0.9).abs() < 1e-12);
+        assert!(segment_energy(&g, &c, 2, &[0.0, 0.0], &mut e[..2]).is_err());
+        assert!(segment_energy(&g, &c, 2, &[0.0, 9.0], &mut e[..2]).is_err());
+    }
     use super::*;
 
     #[test]

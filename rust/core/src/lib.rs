@@ -15,7 +15,7 @@ pub mod pool;
 pub mod scale;
 pub mod warp;
 
-pub use bspline::{basis, evaluate, evaluate_add, quintic_alpha, refine, Grid};
+pub use bspline::{basis, evaluate, evaluate_add, quintic_alpha, refine, segment_energy, Grid};
 pub use error::{CoreError, Result};
 pub use fit::{fit, fit_hierarchy, fit_values, Samples};
 pub use scale::{scale, Curve, LimitKind, Limits, Options, Scaled, Status, Violation};

@@ -332,6 +332,26 @@ fn refine<'py>(
     pooled(py, fine, 2 * grid.n_intervals + 3, ch)
 }
 
+/// Per segment between consecutive boundaries, the integral of the spline's square.
+#[pyfunction]
+fn segment_energy<'py>(
+    py: Python<'py>,
+    coefficients: PyReadonlyArray2<'py, f64>,
+    origin: f64,
+    spacing: f64,
+    boundaries: PyReadonlyArray1<'py, f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let [rows, ch] = [coefficients.shape()[0], coefficients.shape()[1]];
+    let grid = grid_for(origin, spacing, rows)?;
+    let c = slice2("coefficients", &coefficients)?;
+    let b = slice("boundaries", &boundaries)?;
+    let segments = b.len().saturating_sub(1);
+    let mut out = core::pool::take_any(segments * ch);
+    py.detach(|| core::segment_energy(&grid, c, ch, b, &mut out))
+        .map_err(to_py)?;
+    pooled(py, out, segments, ch)
+}
+
 /// The quintic blend of Eq. 17 (or its nu-th derivative) at every x.
 #[pyfunction]
 #[pyo3(signature = (x, nu=0))]
@@ -353,6 +373,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(fit, m)?)?;
     m.add_function(wrap_pyfunction!(fit_hierarchy, m)?)?;
     m.add_function(wrap_pyfunction!(refine, m)?)?;
+    m.add_function(wrap_pyfunction!(segment_energy, m)?)?;
     m.add_function(wrap_pyfunction!(quintic_alpha, m)?)?;
     mocap::register(m)?;
     scale::register(m)?;
