@@ -14,8 +14,9 @@ are the dance's range plus 0.2 rad; acceleration is not limited.
   samples (``refine=0``, the same resolution), and once with the default
   gridpoint refinement that makes the limits hold between gridpoints.
 
-Times are medians of repeated ``time.perf_counter`` runs after one warm-up
-call, in one process. The bench also breaks one ``scale`` call into its
+Times are medians of repeated ``time.perf_counter`` runs (7 for retempo, 3
+for each toppra) after ``WARMUP`` seconds of calls (at least one), in one
+process. The bench also breaks one ``scale`` call into its
 stages (python orchestration vs Rust kernels, incl. the report's check on a
 4x denser grid) and one toppra call likewise. It never fails on a missed
 target.
@@ -56,6 +57,10 @@ VELOCITY_FRACTION = 0.6
 POSITION_MARGIN = 0.2  # [rad]
 SEED = 7
 TARGET = 10.0
+# After a pause or a single-threaded stretch (building the case, the toppra
+# side) the shared VM runs a second core slowly for a while, which a single
+# warm-up call does not cover (see benches/bench_bspline.py).
+WARMUP = 0.3
 
 FloatPair = tuple[float, float]
 
@@ -81,9 +86,13 @@ def make_case() -> Case:
     return Case(dance, traj, limits)
 
 
-def timeit(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
-    """Median wall time [s] of ``repeats`` calls after one warm-up, and the last result."""
+def timeit(fn: Callable[[], Any], repeats: int, warmup: float = WARMUP) -> tuple[float, Any]:
+    """Median wall time [s] of ``repeats`` calls after calling ``fn`` for
+    ``warmup`` seconds (at least once), and the last result."""
+    end = time.perf_counter() + warmup
     out = fn()
+    while time.perf_counter() < end:
+        out = fn()
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -264,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     def run_scale() -> Any:
         return retempo.scale(case.trajectory, d.beats, keyposes=d.keypose_beats, **common)
 
-    t_scale, result = timeit(run_scale, repeats)
+    t_scale, result = timeit(run_scale, 1 if args.quick else 7)
     t_grid, grid_out = timeit(
         lambda: baselines.toppra(case.trajectory, d.beats, refine=0, **common), repeats
     )
@@ -287,7 +296,10 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{label:<44} {t_scale:>11.3f} {t:>10.3f} {ratio:>13.2f}x {TARGET:>6.0f}x {status:>6}"
         )
-    print(f"(medians of {repeats} timed runs after a warm-up; the machine may be shared)")
+    print(
+        f"(medians of {1 if args.quick else 7} / {repeats} timed runs after a {WARMUP:g} s "
+        "warm-up; the machine may be shared)"
+    )
 
     rep = result.report
     print(
