@@ -108,6 +108,17 @@ def scale_layers(
     blend: float = 0.25,
     max_iterations: int = 100,
 ) -> Scaled: ...
+def blend_within(
+    t: NDArray[np.float64],
+    t0: float,
+    d: float,
+    a: list[NDArray[np.float64]],
+    b: list[NDArray[np.float64]],
+    lower: NDArray[np.float64],
+    upper: NDArray[np.float64],
+    velocity: NDArray[np.float64],
+    acceleration: NDArray[np.float64] | None = None,
+) -> bool: ...
 def warp_evaluate(
     beat_times: NDArray[np.float64], tau: NDArray[np.float64], nu: int = 0
 ) -> NDArray[np.float64]: ...

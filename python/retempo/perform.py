@@ -540,8 +540,10 @@ class Performer:
         """:meth:`_ok` of the transition ``trial`` on the uniform grid ``t``
         (spacing at most ``1 / (rate * check_oversample)``, from its start to
         its end), given both pieces' derivatives there."""
-        x = np.clip((t - trial.t0) / trial.d, 0.0, 1.0)
-        return self._within([trial._combine(x, old, new, k) for k in range(self._orders)])
+        # The blend and its check in one pass in the core (as _within would).
+        return _core.blend_within(
+            t, trial.t0, trial.d, old, new, self._lo_b, self._hi_b, self._vel, self._acc
+        )
 
     def _active(self, t: float) -> Any:
         return self._pieces[bisect.bisect_right(self._starts, t) - 1]

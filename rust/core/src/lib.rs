@@ -7,6 +7,7 @@
 
 mod banded;
 pub mod bspline;
+pub mod check;
 pub mod error;
 pub mod fit;
 pub mod mocap;

@@ -1391,6 +1391,56 @@ fn bind_row(
     }
 }
 
+/// The interval of `u` on `g` and the basis weights that give a curve's
+/// output-time derivatives there (`u1`, `u2`: the warp's rates), so that
+/// the chain rule costs nothing per lane.
+#[inline(always)]
+fn chain_weights(g: &Grid, u: f64, u1: f64, u2: f64) -> (usize, [[f64; 4]; 3]) {
+    let x = ((u - g.origin) / g.spacing).clamp(0.0, g.n_intervals as f64);
+    let i = (x.floor() as usize).min(g.n_intervals - 1);
+    let t = x - i as f64;
+    let h = g.spacing;
+    let (b0, b1) = (basis(t, 0), basis(t, 1).map(|v| v / h));
+    let b2 = basis(t, 2).map(|v| v / (h * h));
+    let mut b = [[0.0; 4]; 3];
+    for r in 0..4 {
+        b[0][r] = b0[r];
+        b[1][r] = b1[r] * u1;
+        b[2][r] = b2[r] * u1 * u1 + b1[r] * u2;
+    }
+    (i, b)
+}
+
+/// Where [`Engine::cumulative`] writes: the lanes `cols` of `jn` joints.
+struct Lanes2<'a> {
+    jn: usize,
+    orders: usize,
+    cols: &'a [usize],
+    all: bool,
+}
+
+impl Lanes2<'_> {
+    /// Curve `c` (coefficients `coef`, interval `i`, weights `b`) into `out`.
+    #[inline(always)]
+    fn put(&self, i: usize, b: &[[f64; 4]; 3], coef: &[f64], c: usize, out: &mut [f64]) {
+        let (jn, orders, w) = (self.jn, self.orders, self.cols.len());
+        let rows = &coef[i * jn..(i + 4) * jn];
+        let (c0, rest) = rows.split_at(jn);
+        let (c1, rest) = rest.split_at(jn);
+        let (c2, c3) = rest.split_at(jn);
+        for (mm, bm) in b.iter().enumerate().take(orders) {
+            let o = &mut out[(c * orders + mm) * w..(c * orders + mm + 1) * w];
+            if self.all {
+                spline_row(*bm, [c0, c1, c2, c3], o);
+            } else {
+                for (o, &j) in o.iter_mut().zip(self.cols) {
+                    *o = bm[0] * c0[j] + bm[1] * c1[j] + bm[2] * c2[j] + bm[3] * c3[j];
+                }
+            }
+        }
+    }
+}
+
 /// `row[j] = sum_r b[r] c_r[j]` over the four coefficient rows.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
@@ -1633,50 +1683,24 @@ impl Engine<'_> {
     #[inline(always)]
     fn cumulative(&self, u: f64, u1: f64, u2: f64, cols: &[usize], all: bool, out: &mut [f64]) {
         let (jn, orders) = (self.model.joints, self.orders);
-        let w = cols.len();
-        let weights = |g: &Grid| {
-            let x = ((u - g.origin) / g.spacing).clamp(0.0, g.n_intervals as f64);
-            let i = (x.floor() as usize).min(g.n_intervals - 1);
-            let t = x - i as f64;
-            let h = g.spacing;
-            let (b0, b1) = (basis(t, 0), basis(t, 1).map(|v| v / h));
-            let b2 = basis(t, 2).map(|v| v / (h * h));
-            let mut b = [[0.0; 4]; 3];
-            for r in 0..4 {
-                b[0][r] = b0[r];
-                b[1][r] = b1[r] * u1;
-                b[2][r] = b2[r] * u1 * u1 + b1[r] * u2;
-            }
-            (i, b)
-        };
-        let put = |i: usize, b: &[[f64; 4]; 3], coef: &[f64], c: usize, out: &mut [f64]| {
-            let rows = &coef[i * jn..(i + 4) * jn];
-            let (c0, rest) = rows.split_at(jn);
-            let (c1, rest) = rest.split_at(jn);
-            let (c2, c3) = rest.split_at(jn);
-            for (mm, bm) in b.iter().enumerate().take(orders) {
-                let o = &mut out[(c * orders + mm) * w..(c * orders + mm + 1) * w];
-                if all {
-                    spline_row(*bm, [c0, c1, c2, c3], o);
-                } else {
-                    for (o, &j) in o.iter_mut().zip(cols) {
-                        *o = bm[0] * c0[j] + bm[1] * c1[j] + bm[2] * c2[j] + bm[3] * c3[j];
-                    }
-                }
-            }
+        let lanes = Lanes2 {
+            jn,
+            orders,
+            cols,
+            all,
         };
         let fine = self.fine;
-        let (i, b) = weights(&fine.grid);
+        let (i, b) = chain_weights(&fine.grid, u, u1, u2);
         match &fine.reference {
-            Some(r) => put(i, &b, r, 0, out),
+            Some(r) => lanes.put(i, &b, r, 0, out),
             None => {
                 let r = &self.model.curves[0];
-                let (ri, rb) = weights(&r.grid);
-                put(ri, &rb, &r.coef, 0, out);
+                let (ri, rb) = chain_weights(&r.grid, u, u1, u2);
+                lanes.put(ri, &rb, &r.coef, 0, out);
             }
         }
         for (c, coef) in fine.cum.iter().enumerate() {
-            put(i, &b, coef, c + 1, out);
+            lanes.put(i, &b, coef, c + 1, out);
         }
     }
 
@@ -1686,6 +1710,7 @@ impl Engine<'_> {
     /// `S_c = f_0 + .. + f_(c-1)` (a blend mixes two such), each inside the
     /// hull of its coefficients there on the finest grid, and the overshoot
     /// term is bounded.
+    #[inline(always)]
     fn positions_clear(&self, ulo: f64, uhi: f64, cols: &[usize], out: &mut Vec<bool>) {
         let jn = self.model.joints;
         let (mut lo, mut hi) = (vec![f64::INFINITY; jn], vec![f64::NEG_INFINITY; jn]);
@@ -1738,11 +1763,14 @@ impl Engine<'_> {
             return ([(q, [0.0; 3]); 2], 1);
         }
         let cen = self.pts.cent[p0 + q];
-        let loc = |c: u32| {
-            let c = (c as usize).saturating_sub(p0).clamp(1, n - 2);
-            (c, self.pts.stencil[p0 + c])
-        };
-        let (a, b) = (loc(cen[0]), loc(cen[1]));
+        let (ca, cb) = (
+            (cen[0] as usize).saturating_sub(p0).clamp(1, n - 2),
+            (cen[1] as usize).saturating_sub(p0).clamp(1, n - 2),
+        );
+        let (a, b) = (
+            (ca, self.pts.stencil[p0 + ca]),
+            (cb, self.pts.stencil[p0 + cb]),
+        );
         if a.0 == b.0 {
             ([a, a], 1)
         } else {

@@ -247,6 +247,52 @@ fn scale_layers<'py>(
     Ok(PyScaled { inner })
 }
 
+/// Whether the quintic transition from piece `a` to piece `b` over
+/// `[t0, t0 + d]`, given both pieces' derivatives on the uniform grid `t`,
+/// keeps the limits in continuous time (`retempo_core::check`).
+#[pyfunction]
+#[pyo3(signature = (t, t0, d, a, b, lower, upper, velocity, acceleration=None))]
+#[allow(clippy::too_many_arguments)]
+fn blend_within<'py>(
+    py: Python<'py>,
+    t: PyReadonlyArray1<'py, f64>,
+    t0: f64,
+    d: f64,
+    a: Vec<PyReadonlyArray2<'py, f64>>,
+    b: Vec<PyReadonlyArray2<'py, f64>>,
+    lower: PyReadonlyArray1<'py, f64>,
+    upper: PyReadonlyArray1<'py, f64>,
+    velocity: PyReadonlyArray1<'py, f64>,
+    acceleration: Option<PyReadonlyArray1<'py, f64>>,
+) -> PyResult<bool> {
+    let joints = lower.len();
+    let n = t.len();
+    fn rows<'a>(
+        name: &str,
+        g: &'a [PyReadonlyArray2<'_, f64>],
+        n: usize,
+        joints: usize,
+    ) -> PyResult<Vec<&'a [f64]>> {
+        g.iter()
+            .enumerate()
+            .map(|(m, x)| {
+                if x.shape() != [n, joints] {
+                    return Err(RetempoError::new_err(format!(
+                        "{name}[{m}]: shape {:?}, expected ({n}, {joints})",
+                        x.shape()
+                    )));
+                }
+                contiguous2(name, x)
+            })
+            .collect()
+    }
+    let (ga, gb) = (rows("a", &a, n, joints)?, rows("b", &b, n, joints)?);
+    let lim = limits(&lower, &upper, &velocity, acceleration.as_ref())?;
+    let tt = contiguous("t", &t)?;
+    py.detach(|| retempo_core::check::blend_within(tt, t0, d, &ga, &gb, joints, &lim))
+        .map_err(to_py)
+}
+
 /// The C2 time warp through beat times: d^nu u / dtau^nu at `tau` (nu 0..3).
 #[pyfunction]
 #[pyo3(signature = (beat_times, tau, nu=0))]
@@ -267,5 +313,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyScaled>()?;
     m.add_function(wrap_pyfunction!(scale_layers, m)?)?;
     m.add_function(wrap_pyfunction!(warp_evaluate, m)?)?;
+    m.add_function(wrap_pyfunction!(blend_within, m)?)?;
     Ok(())
 }

@@ -1,0 +1,226 @@
+//! Limit checks of sampled trajectories in continuous time, for the online
+//! performer's transitions between plans.
+//!
+//! A transition from piece `A` to piece `B` over `[t0, t0 + d]` is the C2
+//! blend `A + alpha(x) (B - A)`, `x = (t - t0) / d`, with the quintic `alpha`
+//! of Eq. 17. Given both pieces' derivatives on a uniform grid, its limits
+//! hold in continuous time when at every grid point `|g| + E` keeps them,
+//! with `E` twice the overshoot bound `h^2 / 8 max|g''|` between points,
+//! `g''` from second differences (the largest over the point and its two
+//! neighbours).
+
+use crate::error::{check_finite, check_len, invalid, Result};
+use crate::scale::Limits;
+
+/// Relative allowance on the velocity and acceleration limits (round-off).
+const RELATIVE: f64 = 1e-9;
+/// Allowance on the position limits [rad] (round-off).
+const ABSOLUTE: f64 = 1e-12;
+
+/// Whether the transition `a + alpha((t - t0) / d) (b - a)` (see the module
+/// documentation) keeps `limits` on the uniform grid `t` and between its
+/// points. `a[m]` and `b[m]` are the pieces' `m`-th time derivatives at `t`,
+/// `(t.len(), joints)` row-major, for `m` below 2 (positions, velocities) or
+/// 3 (accelerations too, which are then checked when `limits` has them).
+pub fn blend_within(
+    t: &[f64],
+    t0: f64,
+    d: f64,
+    a: &[&[f64]],
+    b: &[&[f64]],
+    joints: usize,
+    limits: &Limits,
+) -> Result<bool> {
+    let n = t.len();
+    let orders = a.len();
+    if !(2..=3).contains(&orders) || b.len() != orders {
+        return Err(invalid(
+            "pieces",
+            format!(
+                "need 2 or 3 derivatives of each piece, got {} and {}",
+                a.len(),
+                b.len()
+            ),
+        ));
+    }
+    if !(d.is_finite() && d > 0.0 && t0.is_finite()) {
+        return Err(invalid(
+            "d",
+            format!("the transition needs a finite start and a length > 0 s, got {t0}, {d}"),
+        ));
+    }
+    check_finite("t", t)?;
+    for (name, g) in [("a", a), ("b", b)] {
+        for x in g.iter() {
+            check_len(name, x.len(), n * joints)?;
+        }
+    }
+    for (name, l) in [
+        ("lower", limits.lower),
+        ("upper", limits.upper),
+        ("velocity", limits.velocity),
+    ] {
+        check_len(name, l.len(), joints)?;
+    }
+    let acc = if orders == 3 {
+        limits.acceleration
+    } else {
+        None
+    };
+    if let Some(x) = acc {
+        check_len("acceleration", x.len(), joints)?;
+    }
+    if n == 0 {
+        return Ok(true);
+    }
+    // The blend's derivatives, order by order, then each order's check.
+    let mut g = vec![0.0; n * joints];
+    for m in 0..if acc.is_some() { 3 } else { 2 } {
+        for (i, &ti) in t.iter().enumerate() {
+            let x = ((ti - t0) / d).clamp(0.0, 1.0);
+            let a0 = x * x * x * (10.0 - 15.0 * x + 6.0 * x * x);
+            let a1 = 30.0 * x * x * (1.0 - x) * (1.0 - x);
+            let a2 = 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x);
+            let r = i * joints..(i + 1) * joints;
+            let out = &mut g[r.clone()];
+            let (p0, q0) = (&a[0][r.clone()], &b[0][r.clone()]);
+            match m {
+                0 => {
+                    for j in 0..joints {
+                        out[j] = p0[j] + a0 * (q0[j] - p0[j]);
+                    }
+                }
+                1 => {
+                    let (p1, q1) = (&a[1][r.clone()], &b[1][r.clone()]);
+                    let c1 = a1 / d;
+                    for j in 0..joints {
+                        out[j] = p1[j] + a0 * (q1[j] - p1[j]) + c1 * (q0[j] - p0[j]);
+                    }
+                }
+                _ => {
+                    let (p1, q1) = (&a[1][r.clone()], &b[1][r.clone()]);
+                    let (p2, q2) = (&a[2][r.clone()], &b[2][r]);
+                    let (c1, c2) = (2.0 * a1 / d, a2 / (d * d));
+                    for j in 0..joints {
+                        out[j] = p2[j]
+                            + a0 * (q2[j] - p2[j])
+                            + c1 * (q1[j] - p1[j])
+                            + c2 * (q0[j] - p0[j]);
+                    }
+                }
+            }
+        }
+        let ok = match m {
+            0 => within(&g, n, joints, |j, q, e| {
+                q + e <= limits.upper[j] + ABSOLUTE && q - e >= limits.lower[j] - ABSOLUTE
+            }),
+            1 => within(&g, n, joints, |j, v, e| {
+                v.abs() + e <= limits.velocity[j] * (1.0 - RELATIVE)
+            }),
+            _ => {
+                let am = acc.unwrap_or(&[]);
+                within(&g, n, joints, |j, x, e| {
+                    x.abs() + e <= am[j] * (1.0 - RELATIVE)
+                })
+            }
+        };
+        if !ok {
+            return Ok(false);
+        }
+    }
+    Ok(true)
+}
+
+/// Whether `ok(j, g, E)` holds at every point and joint of `g` (`(n, joints)`),
+/// with `E` the overshoot term of the module documentation. A NaN fails.
+fn within(g: &[f64], n: usize, joints: usize, ok: impl Fn(usize, f64, f64) -> bool) -> bool {
+    // c = |second difference| / 4 at the interior points (the ends take
+    // their neighbour's); E = the largest c over a point and its neighbours.
+    let mut c = vec![0.0; n * joints];
+    if n >= 3 {
+        for i in 1..n - 1 {
+            let (gm, g0, gp) = (
+                &g[(i - 1) * joints..i * joints],
+                &g[i * joints..(i + 1) * joints],
+                &g[(i + 1) * joints..(i + 2) * joints],
+            );
+            let ci = &mut c[i * joints..(i + 1) * joints];
+            for j in 0..joints {
+                ci[j] = 0.25 * (gp[j] - 2.0 * g0[j] + gm[j]).abs();
+            }
+        }
+        c.copy_within(joints..2 * joints, 0);
+        c.copy_within((n - 2) * joints..(n - 1) * joints, (n - 1) * joints);
+    }
+    for i in 0..n {
+        let (lo, hi) = (i.saturating_sub(1), (i + 1).min(n - 1));
+        for j in 0..joints {
+            let e = c[lo * joints + j]
+                .max(c[i * joints + j])
+                .max(c[hi * joints + j]);
+            if !ok(j, g[i * joints + j], e) {
+                return false;
+            }
+        }
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn limits<'a>(lo: &'a [f64], hi: &'a [f64], v: &'a [f64], a: Option<&'a [f64]>) -> Limits<'a> {
+        Limits {
+            lower: lo,
+            upper: hi,
+            velocity: v,
+            acceleration: a,
+        }
+    }
+
+    #[test]
+    fn blend_of_rest_poses_needs_the_quintic_peak_speed() {
+        // From 0 to 1 rad over 1 s: peak speed 1.875 rad/s, peak |acc| 5.77 rad/s^2.
+        let n = 401;
+        let t: Vec<f64> = (0..n).map(|i| i as f64 / 400.0).collect();
+        let zero = vec![0.0; n];
+        let one = vec![1.0; n];
+        let a = [&zero[..], &zero[..], &zero[..]];
+        let b = [&one[..], &zero[..], &zero[..]];
+        let (lo, hi) = ([-1.0], [2.0]);
+        let ok = |v: f64, acc: Option<f64>| {
+            let am = acc.map(|x| [x]);
+            blend_within(
+                &t,
+                0.0,
+                1.0,
+                &a,
+                &b,
+                1,
+                &limits(&lo, &hi, &[v], am.as_ref().map(|x| &x[..])),
+            )
+            .unwrap()
+        };
+        assert!(ok(1.876, None));
+        assert!(!ok(1.87, None));
+        assert!(ok(1.9, Some(5.8)));
+        assert!(!ok(1.9, Some(5.7)));
+        // Position: the target above the upper limit fails.
+        assert!(
+            !blend_within(&t, 0.0, 1.0, &a, &b, 1, &limits(&lo, &[0.9], &[9.0], None)).unwrap()
+        );
+    }
+
+    #[test]
+    fn bad_shapes_and_lengths_are_errors() {
+        let t = [0.0, 0.5, 1.0];
+        let x = [0.0; 3];
+        let (lo, hi, v) = ([-1.0], [1.0], [1.0]);
+        let l = limits(&lo, &hi, &v, None);
+        assert!(blend_within(&t, 0.0, 1.0, &[&x], &[&x], 1, &l).is_err());
+        assert!(blend_within(&t, 0.0, 0.0, &[&x, &x], &[&x, &x], 1, &l).is_err());
+        assert!(blend_within(&t, 0.0, 1.0, &[&x[..2], &x], &[&x, &x], 1, &l).is_err());
+        assert!(blend_within(&t, 0.0, 1.0, &[&x, &x], &[&x, &x], 1, &l).unwrap());
+    }
+}
