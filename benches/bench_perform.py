@@ -74,10 +74,10 @@ def kernel_times(performer: Performer, heard: np.ndarray) -> np.ndarray:
     kernel = core.scale_layers
     times: list[int] = []
 
-    def timed(*args: object) -> object:
+    def timed(*args: object, **kwargs: object) -> object:
         t0 = time.perf_counter_ns()
         try:
-            return kernel(*args)
+            return kernel(*args, **kwargs)
         finally:
             times.append(time.perf_counter_ns() - t0)
 

@@ -107,6 +107,7 @@ def scale_layers(
     margin: float = 1e-6,
     blend: float = 0.25,
     max_iterations: int = 100,
+    fail_fast: bool = False,
 ) -> Scaled: ...
 def blend_within(
     t: NDArray[np.float64],

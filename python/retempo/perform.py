@@ -463,6 +463,8 @@ class Performer:
                 self._oversample,
                 margin,
                 self._blend,
+                # An infeasible plan is dropped: no need to finish it.
+                fail_fast=True,
             )
         except RetempoError as exc:
             self.log.append(

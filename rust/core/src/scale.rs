@@ -86,6 +86,7 @@
 use crate::bspline::{basis, quintic_alpha, refine_raw, Grid};
 use crate::error::{check_finite, check_len, invalid, CoreError, Result};
 use crate::warp::TimeWarp;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// `self.fast(args)` (the AVX2 + FMA build) when the CPU has those features,
 /// else `self.plain(args)`.
@@ -149,6 +150,10 @@ pub struct Options {
     pub blend: f64,
     /// Bound on the blend re-check sweeps.
     pub max_iterations: usize,
+    /// Stop at the first infeasible segment and joint: the result then only
+    /// says that the run is infeasible (its levels and other statuses are
+    /// incomplete). For callers that would discard such a run anyway.
+    pub fail_fast: bool,
 }
 
 impl Options {
@@ -161,6 +166,7 @@ impl Options {
             margin: 1e-6,
             blend: 0.25,
             max_iterations: 100,
+            fail_fast: false,
         }
     }
 }
@@ -1492,6 +1498,7 @@ impl Chain {
 struct Engine<'a> {
     model: &'a Model,
     fine: &'a Fine,
+    fail_fast: bool,
     pts: &'a Points,
     orders: usize,
     search: Vec<Bounds>,
@@ -2120,16 +2127,22 @@ impl Engine<'_> {
     /// Pass 0 for the segments from `s0` on (as many as `levels` has rows):
     /// the largest constant level over each extended range. Points of other
     /// segments where the reference itself fails are left to those segments.
-    fn pass0(&self, s0: usize, levels: &mut [f64], status: &mut [Status]) {
-        fast_or_plain!(self.pass0_fast / pass0_impl(s0, levels, status))
+    fn pass0(&self, s0: usize, levels: &mut [f64], status: &mut [Status], stop: &AtomicBool) {
+        fast_or_plain!(self.pass0_fast / pass0_impl(s0, levels, status, stop))
     }
 
     /// [`Self::pass0`] compiled for AVX2 + FMA: the per-joint loops of the
     /// inlined kernels vectorise 4-wide.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn pass0_fast(&self, s0: usize, levels: &mut [f64], status: &mut [Status]) {
-        self.pass0_impl(s0, levels, status);
+    unsafe fn pass0_fast(
+        &self,
+        s0: usize,
+        levels: &mut [f64],
+        status: &mut [Status],
+        stop: &AtomicBool,
+    ) {
+        self.pass0_impl(s0, levels, status, stop);
     }
 
     /// [`Self::build`] of the joints `cols` of segment `s` with the
@@ -2197,7 +2210,9 @@ impl Engine<'_> {
     }
 
     #[inline(always)]
-    fn pass0_impl(&self, s0: usize, levels: &mut [f64], status: &mut [Status]) {
+    /// With `fail_fast`, `stop` is raised at the first infeasible segment
+    /// and joint, and every piece then stops.
+    fn pass0_impl(&self, s0: usize, levels: &mut [f64], status: &mut [Status], stop: &AtomicBool) {
         let jn = self.model.joints;
         let l_n = self.model.n_layers();
         let mut d = SegData::new();
@@ -2209,6 +2224,9 @@ impl Engine<'_> {
         let mut out = vec![None; jn];
         let cols: Vec<usize> = (0..jn).collect();
         for (r, (lv, st)) in levels.chunks_mut(jn).zip(status.chunks_mut(jn)).enumerate() {
+            if self.fail_fast && stop.load(Ordering::Relaxed) {
+                return;
+            }
             let s = s0 + r;
             self.build(s, None, &cols, &mut d, &mut sc);
             self.ref_ok(&d, &mut ok);
@@ -2241,6 +2259,7 @@ impl Engine<'_> {
                                     in_blend: false,
                                 });
                         st[j] = Status::Infeasible(v);
+                        stop.store(true, Ordering::Relaxed);
                     }
                 }
             }
@@ -2617,6 +2636,7 @@ pub fn scale(
     let eng = Engine {
         model: &model,
         fine: &fine,
+        fail_fast: options.fail_fast,
         pts: &pts,
         orders,
         search: bounds_at(options.margin),
@@ -2646,13 +2666,26 @@ pub fn scale(
     // asleep) takes whatever pieces are left.
     crate::par::enter();
     let piece = s_n.div_ceil(4 * rayon::current_num_threads()).max(4);
+    let stop = AtomicBool::new(false);
     {
         use rayon::prelude::*;
         levels
             .par_chunks_mut(piece * joints)
             .zip(status.par_chunks_mut(piece * joints))
             .enumerate()
-            .for_each(|(c, (lv, st))| eng.pass0(c * piece, lv, st));
+            .for_each(|(c, (lv, st))| eng.pass0(c * piece, lv, st, &stop));
+    }
+    if options.fail_fast && stop.load(Ordering::Relaxed) {
+        let baked = Baked::new(&model, &fine, &levels);
+        drop(eng);
+        return Ok(Scaled {
+            model,
+            baked,
+            levels,
+            status,
+            iterations: 0,
+            check_points: pts.tau.len(),
+        });
     }
 
     // Blend iterations: check every blend zone whose levels differ on the
@@ -3461,6 +3494,21 @@ mod tests {
                 }
             }
         }
+        // Failing fast finds it infeasible too; a feasible run is unchanged.
+        let fast = Options {
+            fail_fast: true,
+            ..opts
+        };
+        let f = scale(&layers, &layers[0], 2, &limits, &bounds, &warp, &fast).unwrap();
+        assert!(!f.feasible());
+        let loose = Limits {
+            upper: &[5.0, 5.0],
+            ..limits
+        };
+        let a = scale(&layers, &layers[0], 2, &loose, &bounds, &warp, &opts).unwrap();
+        let b = scale(&layers, &layers[0], 2, &loose, &bounds, &warp, &fast).unwrap();
+        assert!(a.feasible() && b.feasible());
+        assert_eq!(a.levels(), b.levels());
         // Velocity: a reference moving faster than the limit.
         let slow = Limits {
             lower: &[-5.0, -5.0],

@@ -174,7 +174,7 @@ impl PyScaled {
 #[pyfunction]
 #[pyo3(signature = (layers, origin, spacing, reference, reference_origin, reference_spacing,
     lower, upper, velocity, acceleration, boundaries, beat_times, rate, oversample=4,
-    margin=1e-6, blend=0.25, max_iterations=100))]
+    margin=1e-6, blend=0.25, max_iterations=100, fail_fast=false))]
 #[allow(clippy::too_many_arguments)]
 fn scale_layers<'py>(
     py: Python<'py>,
@@ -195,6 +195,7 @@ fn scale_layers<'py>(
     margin: f64,
     blend: f64,
     max_iterations: usize,
+    fail_fast: bool,
 ) -> PyResult<PyScaled> {
     let joints = reference.shape()[1];
     let mut curves = Vec::with_capacity(layers.len());
@@ -230,6 +231,7 @@ fn scale_layers<'py>(
     options.margin = margin;
     options.blend = blend;
     options.max_iterations = max_iterations;
+    options.fail_fast = fail_fast;
     let inner = py
         .detach(|| {
             let warp = TimeWarp::new(times)?;
