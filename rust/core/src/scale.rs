@@ -539,43 +539,25 @@ impl Baked {
         }
     }
 
-    /// `C_s + rho_s r` at `u` (u-derivatives `< orders`) into `out[nu * joints + j]`,
-    /// with `rv` the reference's from [`OwnedCurve::eval_into`] when it does not fold.
+    /// The four coefficient rows of segment `s`'s block for interval `i`.
     #[inline(always)]
-    fn segment(&self, jn: usize, s: usize, u: f64, orders: usize, rv: &[f64], out: &mut [f64]) {
-        let g = &self.grid;
-        let x = ((u - g.origin) / g.spacing).clamp(0.0, g.n_intervals as f64);
+    fn rows(&self, jn: usize, s: usize, i: usize) -> [&[f64]; 4] {
         let (first, last, off) = self.span[s];
-        let i = (x.floor() as usize).min(g.n_intervals - 1);
-        let t = x - i as f64;
         let r = off + (i.clamp(first, last) - first) * jn;
         let c = &self.coef[r..r + 4 * jn];
-        let (c0, rest) = c.split_at(jn);
-        let (c1, rest) = rest.split_at(jn);
-        let (c2, c3) = rest.split_at(jn);
-        let mut sc = 1.0;
-        for nu in 0..orders {
-            let b = basis(t, nu as u32).map(|v| v * sc);
-            spline_row(b, [c0, c1, c2, c3], &mut out[nu * jn..(nu + 1) * jn]);
-            sc /= g.spacing;
-        }
-        if !self.fold {
-            let rho = &self.rho[s * jn..(s + 1) * jn];
-            for nu in 0..orders {
-                let (o, r) = (
-                    &mut out[nu * jn..(nu + 1) * jn],
-                    &rv[nu * jn..(nu + 1) * jn],
-                );
-                for j in 0..jn {
-                    o[j] += rho[j] * r[j];
-                }
-            }
-        }
+        [
+            &c[..jn],
+            &c[jn..2 * jn],
+            &c[2 * jn..3 * jn],
+            &c[3 * jn..4 * jn],
+        ]
     }
 
     /// Output-time derivatives `m < orders` of theta at beat `u` (warp rates
     /// `u1`, `u2`) for every joint into `out[m * joints + j]`; `tmp` holds
-    /// `2 * orders * joints` values of scratch.
+    /// `orders * joints` values of scratch. The blend (Leibniz) and the chain
+    /// rule go into the basis weights, so that each order is one pass over
+    /// the joints.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn theta(
@@ -590,53 +572,82 @@ impl Baked {
         out: &mut [f64],
     ) {
         let jn = m.joints;
-        let stride = orders * jn;
-        let (rv, ta) = tmp[..2 * stride].split_at_mut(stride);
-        if !self.fold {
-            m.curves[0].eval_into(u, orders, jn, rv);
-        }
-        let out = &mut out[..stride];
-        match mix {
-            Mix::Const(s) => self.segment(jn, s, u, orders, rv, out),
+        let g = &self.grid;
+        let x = ((u - g.origin) / g.spacing).clamp(0.0, g.n_intervals as f64);
+        let i = (x.floor() as usize).min(g.n_intervals - 1);
+        let t = x - i as f64;
+        let h = g.spacing;
+        let b = [
+            basis(t, 0),
+            basis(t, 1).map(|v| v / h),
+            basis(t, 2).map(|v| v / (h * h)),
+        ];
+        // u-derivative weights -> output time.
+        let chain = |w: [[f64; 4]; 3]| {
+            let mut o = [[0.0; 4]; 3];
+            for r in 0..4 {
+                o[0][r] = w[0][r];
+                o[1][r] = w[1][r] * u1;
+                o[2][r] = w[2][r] * u1 * u1 + w[1][r] * u2;
+            }
+            o
+        };
+        let out = &mut out[..orders * jn];
+        // The segments mixed and the blend, for the reference term below.
+        let (sa, sb, alpha) = match mix {
+            Mix::Const(s) => {
+                let w = chain(b);
+                let c = self.rows(jn, s, i);
+                for (nu, o) in out.chunks_exact_mut(jn).enumerate() {
+                    spline_row(w[nu], c, o);
+                }
+                (s, s, [1.0, 0.0, 0.0])
+            }
             Mix::Blend { left, alpha } => {
-                // theta = theta_B + alpha (theta_A - theta_B), by Leibniz; the
-                // highest order first, as it reads the lower ones.
-                self.segment(jn, left, u, orders, rv, ta);
-                self.segment(jn, left + 1, u, orders, rv, out);
-                let (o0, rest) = out.split_at_mut(jn);
-                let (o1, o2) = rest.split_at_mut(jn.min(rest.len()));
-                let (a0, a1, a2) = (
-                    &ta[..jn],
-                    &ta[jn.min(stride)..],
-                    &ta[(2 * jn).min(stride)..],
-                );
-                if orders > 2 {
-                    for j in 0..jn {
-                        let (d0, d1, d2) = (a0[j] - o0[j], a1[j] - o1[j], a2[j] - o2[j]);
-                        o2[j] += alpha[0] * d2 + 2.0 * alpha[1] * d1 + alpha[2] * d0;
+                // theta = alpha theta_A + (1 - alpha) theta_B.
+                let mut wa = [[0.0; 4]; 3];
+                let mut wb = [[0.0; 4]; 3];
+                for r in 0..4 {
+                    wa[0][r] = alpha[0] * b[0][r];
+                    wa[1][r] = alpha[0] * b[1][r] + alpha[1] * b[0][r];
+                    wa[2][r] = alpha[0] * b[2][r] + 2.0 * alpha[1] * b[1][r] + alpha[2] * b[0][r];
+                    for n in 0..3 {
+                        wb[n][r] = b[n][r] - wa[n][r];
                     }
                 }
-                if orders > 1 {
-                    for j in 0..jn {
-                        let (d0, d1) = (a0[j] - o0[j], a1[j] - o1[j]);
-                        o1[j] += alpha[0] * d1 + alpha[1] * d0;
-                    }
+                let (wa, wb) = (chain(wa), chain(wb));
+                let (ca, cb) = (self.rows(jn, left, i), self.rows(jn, left + 1, i));
+                for (nu, o) in out.chunks_exact_mut(jn).enumerate() {
+                    spline_row2(wa[nu], ca, wb[nu], cb, o);
                 }
-                for j in 0..jn {
-                    o0[j] += alpha[0] * (a0[j] - o0[j]);
-                }
+                (left, left + 1, alpha)
             }
+        };
+        if self.fold {
+            return;
         }
-        // To output time.
-        let (_, rest) = out.split_at_mut(jn);
+        // (rho_B + alpha (rho_A - rho_B)) r, by Leibniz, then to output time.
+        let rv = &mut tmp[..orders * jn];
+        m.curves[0].eval_into(u, orders, jn, rv);
+        let (ra, rb) = (
+            &self.rho[sa * jn..(sa + 1) * jn],
+            &self.rho[sb * jn..(sb + 1) * jn],
+        );
+        let (o0, rest) = out.split_at_mut(jn);
         let (o1, o2) = rest.split_at_mut(jn.min(rest.len()));
-        if orders > 2 {
-            for (a2, &a1) in o2.iter_mut().zip(o1.iter()) {
-                *a2 = *a2 * u1 * u1 + a1 * u2;
+        for j in 0..jn {
+            let d = ra[j] - rb[j];
+            let w = [rb[j] + alpha[0] * d, alpha[1] * d, alpha[2] * d];
+            let r = |n: usize| rv[n * jn + j];
+            o0[j] += w[0] * r(0);
+            if orders > 1 {
+                let t1 = w[0] * r(1) + w[1] * r(0);
+                if orders > 2 {
+                    let t2 = w[0] * r(2) + 2.0 * w[1] * r(1) + w[2] * r(0);
+                    o2[j] += t2 * u1 * u1 + t1 * u2;
+                }
+                o1[j] += t1 * u1;
             }
-        }
-        for a1 in o1.iter_mut() {
-            *a1 *= u1;
         }
     }
 }
@@ -1444,6 +1455,21 @@ impl Lanes2<'_> {
                 }
             }
         }
+    }
+}
+
+/// `row[j] = sum_r (a[r] p_r[j] + b[r] q_r[j])` over two blocks of four rows.
+#[inline(always)]
+fn spline_row2(a: [f64; 4], p: [&[f64]; 4], b: [f64; 4], q: [&[f64]; 4], row: &mut [f64]) {
+    let n = row.len();
+    let (p0, p1, p2, p3) = (&p[0][..n], &p[1][..n], &p[2][..n], &p[3][..n]);
+    let (q0, q1, q2, q3) = (&q[0][..n], &q[1][..n], &q[2][..n], &q[3][..n]);
+    for j in 0..n {
+        row[j] = a[0] * p0[j]
+            + a[1] * p1[j]
+            + a[2] * p2[j]
+            + a[3] * p3[j]
+            + (b[0] * q0[j] + b[1] * q1[j] + b[2] * q2[j] + b[3] * q3[j]);
     }
 }
 
