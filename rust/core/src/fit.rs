@@ -1221,12 +1221,17 @@ fn hierarchy_on_worker(
                 direct.push(ill);
                 factors.push(factor);
             }
-            let projectors = grids
-                .iter()
-                .zip(&factors)
-                .enumerate()
-                .map(|(k, (g, f))| Projector::new(g, f, s, k))
-                .collect::<Result<Vec<_>>>()?;
+            // The levels' constraint factors are independent: a helper done
+            // with the right-hand sides takes some of them.
+            let projectors = {
+                use rayon::prelude::*;
+                grids
+                    .par_iter()
+                    .zip(factors.par_iter())
+                    .enumerate()
+                    .map(|(k, (g, f))| Projector::new(g, f, s, k))
+                    .collect::<Result<Vec<_>>>()?
+            };
             Ok((direct, factors, projectors))
         },
         || level_rhs(at, s, &grids),
