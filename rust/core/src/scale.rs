@@ -1145,6 +1145,8 @@ struct SegData {
     pos_clear: Vec<bool>,
     /// Built for all joints without neighbours' levels (reusable by the next).
     plain: bool,
+    /// Rows of `v` (a power of two, at least `n`).
+    slots: usize,
     v: Vec<f64>,
     /// Per point: 0 own constant weights, 1 left blend zone, 2 right blend
     /// zone, 3 a neighbour's constant weights.
@@ -1166,6 +1168,7 @@ impl SegData {
             pos_skip: false,
             pos_clear: Vec::new(),
             plain: false,
+            slots: 1,
             v: Vec::new(),
             side: Vec::new(),
         }
@@ -1174,7 +1177,14 @@ impl SegData {
     /// Offset of `S_c^(m)` for all lanes at local point `q`.
     #[inline(always)]
     fn at(&self, q: usize, c: usize, m: usize) -> usize {
-        ((q * self.curves + c) * self.orders + m) * self.cols.len()
+        ((self.slot(q) * self.curves + c) * self.orders + m) * self.cols.len()
+    }
+
+    /// Row of local point `q` in `v`, a ring over the global point index:
+    /// consecutive ranges share their overlap without moving it.
+    #[inline(always)]
+    fn slot(&self, q: usize) -> usize {
+        (self.p0 + q) & (self.slots - 1)
     }
 }
 
@@ -1589,12 +1599,10 @@ impl Engine<'_> {
         // Without neighbours' levels the values at a point do not depend on
         // the segment: pass 0 reuses the overlap of consecutive ranges.
         let plain = levels.is_none() && all;
-        let kept = if plain && d.plain && p0 >= d.p0 && p0 < d.p0 + d.n {
-            let k = (d.p0 + d.n).min(p1) - p0;
-            let from = (p0 - d.p0) * row;
-            d.v.copy_within(from..from + k * row, 0);
-            k
+        let kept = if plain && d.plain && n <= d.slots && p0 >= d.p0 && p0 < d.p0 + d.n {
+            (d.p0 + d.n).min(p1) - p0
         } else {
+            d.slots = n.next_power_of_two().max(d.slots);
             0
         };
         d.plain = plain;
@@ -1622,7 +1630,7 @@ impl Engine<'_> {
             }
         }
         // Every value is written below, so stale contents need no zeroing.
-        d.v.resize(n * row, 0.0);
+        d.v.resize(d.slots * row, 0.0);
         d.side.clear();
         let mut seg = s;
         for (q, p) in (p0..p1).enumerate() {
@@ -1645,7 +1653,7 @@ impl Engine<'_> {
             if q < kept {
                 continue;
             }
-            let row0 = q * row;
+            let row0 = d.slot(q) * row;
             let (lv, t) = match (levels, other) {
                 (Some(lv), Some(t)) => (lv, t),
                 _ => {
