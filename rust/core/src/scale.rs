@@ -409,8 +409,10 @@ impl Fine {
         let mut g = m.curves[1].grid;
         cum.push(m.curves[1].coef.clone());
         for k in 1..l_n {
-            for c in cum.iter_mut() {
-                *c = refine_raw(&g, c, jn);
+            {
+                use rayon::prelude::*;
+                crate::par::enter();
+                cum.par_iter_mut().for_each(|c| *c = refine_raw(&g, c, jn));
             }
             g = g.refined();
             let mut next = cum[k - 1].clone();
@@ -477,66 +479,51 @@ impl Baked {
             span.push((first, last, off));
             off += (last + 4 - first) * m.joints;
         }
-        let mut b = Self {
+        let jn = m.joints;
+        let mut coef = vec![0.0; off];
+        let mut rho = vec![0.0; s_n * jn];
+        // The blocks are independent: split them up and fold them in parallel.
+        let mut blocks: Vec<(usize, &mut [f64], &mut [f64])> = Vec::with_capacity(s_n);
+        let (mut rest, mut rest_rho) = (&mut coef[..], &mut rho[..]);
+        for (s, &(first, last, _)) in span.iter().enumerate() {
+            let (block, tail) = std::mem::take(&mut rest).split_at_mut((last + 4 - first) * jn);
+            let (r, tail_rho) = std::mem::take(&mut rest_rho).split_at_mut(jn);
+            blocks.push((s, block, r));
+            rest = tail;
+            rest_rho = tail_rho;
+        }
+        {
+            use rayon::prelude::*;
+            crate::par::enter();
+            blocks
+                .into_par_iter()
+                .with_min_len(16)
+                .for_each(|(s, block, r)| {
+                    let (first, ..) = span[s];
+                    fold_block(fine, jn, first, &levels[s * jn..(s + 1) * jn], block, r);
+                });
+        }
+        Self {
             grid: g,
             fold: fine.reference.is_some(),
             span,
-            coef: vec![0.0; off],
-            rho: vec![0.0; s_n * m.joints],
-        };
-        for s in 0..s_n {
-            b.bake(m, fine, levels, s);
+            coef,
+            rho,
         }
-        b
     }
 
     /// Folds segment `s`'s block at `levels`.
     fn bake(&mut self, m: &Model, fine: &Fine, levels: &[f64], s: usize) {
         let jn = m.joints;
         let (first, last, off) = self.span[s];
-        let lv = &levels[s * jn..(s + 1) * jn];
-        let w0: Vec<f64> = lv.iter().map(|&a| weight(a, 0)).collect();
-        let block = &mut self.coef[off..off + (last + 4 - first) * jn];
-        let rows = first * jn..(last + 4) * jn;
-        match &fine.reference {
-            Some(r) => {
-                for (o, (x, &w)) in block
-                    .iter_mut()
-                    .zip(r[rows.clone()].iter().zip(w0.iter().cycle()))
-                {
-                    *o = (1.0 - w) * x;
-                }
-            }
-            None => {
-                block.fill(0.0);
-                for (rho, &w) in self.rho[s * jn..(s + 1) * jn].iter_mut().zip(&w0) {
-                    *rho = 1.0 - w;
-                }
-            }
-        }
-        // sum_k w_k f_k = sum_c (w_(c-1) - w_c) S_c with w_L = 0.
-        for (c, f) in fine.cum.iter().enumerate() {
-            let w: Vec<f64> = lv
-                .iter()
-                .map(|&a| {
-                    weight(a, c)
-                        - if c + 1 < fine.cum.len() {
-                            weight(a, c + 1)
-                        } else {
-                            0.0
-                        }
-                })
-                .collect();
-            if w.iter().all(|&x| x == 0.0) {
-                continue;
-            }
-            for (o, (x, &w)) in block
-                .iter_mut()
-                .zip(f[rows.clone()].iter().zip(w.iter().cycle()))
-            {
-                *o += w * x;
-            }
-        }
+        fold_block(
+            fine,
+            jn,
+            first,
+            &levels[s * jn..(s + 1) * jn],
+            &mut self.coef[off..off + (last + 4 - first) * jn],
+            &mut self.rho[s * jn..(s + 1) * jn],
+        );
     }
 
     /// The four coefficient rows of segment `s`'s block for interval `i`.
@@ -647,6 +634,58 @@ impl Baked {
                     o2[j] += t2 * u1 * u1 + t1 * u2;
                 }
                 o1[j] += t1 * u1;
+            }
+        }
+    }
+}
+
+/// [`Baked`]'s block from row `first` on (`rows x joints`) for one segment
+/// at levels `lv`, and the reference's weight `rho` when it does not fold.
+fn fold_block(
+    fine: &Fine,
+    jn: usize,
+    first: usize,
+    lv: &[f64],
+    block: &mut [f64],
+    rho: &mut [f64],
+) {
+    let base = first * jn;
+    let n = block.len();
+    let w0: Vec<f64> = lv.iter().map(|&a| weight(a, 0)).collect();
+    match &fine.reference {
+        Some(r) => {
+            for (o, x) in block
+                .chunks_exact_mut(jn)
+                .zip(r[base..base + n].chunks_exact(jn))
+            {
+                for j in 0..jn {
+                    o[j] = (1.0 - w0[j]) * x[j];
+                }
+            }
+        }
+        None => {
+            block.fill(0.0);
+            for (r, &w) in rho.iter_mut().zip(&w0) {
+                *r = 1.0 - w;
+            }
+        }
+    }
+    // sum_k w_k f_k = sum_c (w_(c-1) - w_c) S_c with w_L = 0.
+    let l_n = fine.cum.len();
+    for (c, f) in fine.cum.iter().enumerate() {
+        let w: Vec<f64> = lv
+            .iter()
+            .map(|&a| weight(a, c) - if c + 1 < l_n { weight(a, c + 1) } else { 0.0 })
+            .collect();
+        if w.iter().all(|&x| x == 0.0) {
+            continue;
+        }
+        for (o, x) in block
+            .chunks_exact_mut(jn)
+            .zip(f[base..base + n].chunks_exact(jn))
+        {
+            for j in 0..jn {
+                o[j] += w[j] * x[j];
             }
         }
     }
