@@ -1858,14 +1858,78 @@ impl Engine<'_> {
         }
     }
 
+    /// Per lane of a plain build `d`, whether curve `S_c` keeps the velocity
+    /// search bound at every check point of the range, overshoot term
+    /// included: by the hulls of its differenced coefficients (which bound its
+    /// derivatives) and bounds on the warp's derivatives. The point checks of
+    /// that curve then need not run. Only without acceleration limits (else
+    /// every lane is `false`).
+    fn quiet(&self, d: &SegData, c: usize, out: &mut Vec<bool>) {
+        let jn = d.cols.len();
+        out.clear();
+        out.resize(jn, false);
+        if self.orders > 2 || d.n < 3 || jn != self.model.joints {
+            return;
+        }
+        let (p0, p1) = (d.p0, d.p0 + d.n);
+        let tau = &self.pts.tau[p0..p1];
+        let [u1, u2, u3] = self.model.warp.rate_bounds(tau[0], tau[d.n - 1]);
+        let h = tau.windows(2).fold(0.0f64, |a, w| a.max(w[1] - w[0]));
+        let (grid, coef) = match (c, &self.fine.reference) {
+            (0, Some(r)) => (&self.fine.grid, &r[..]),
+            (0, None) => (&self.model.curves[0].grid, &self.model.curves[0].coef[..]),
+            _ => (&self.fine.grid, &self.fine.cum[c - 1][..]),
+        };
+        let row = |u: f64| {
+            let x = ((u - grid.origin) / grid.spacing).clamp(0.0, grid.n_intervals as f64);
+            (x.floor() as usize).min(grid.n_intervals - 1)
+        };
+        let (r0, r1) = (row(self.pts.u[p0]), row(self.pts.u[p1 - 1]) + 3);
+        // Largest first, second and third differences per joint.
+        let mut dd = vec![[0.0f64; 3]; jn];
+        for r in r0..=r1 {
+            let at = |k: usize| &coef[(r + k) * jn..(r + k + 1) * jn];
+            let c0 = at(0);
+            if r < r1 {
+                let c1 = at(1);
+                for j in 0..jn {
+                    dd[j][0] = dd[j][0].max((c1[j] - c0[j]).abs());
+                }
+            }
+            if r + 1 < r1 {
+                let (c1, c2) = (at(1), at(2));
+                for j in 0..jn {
+                    dd[j][1] = dd[j][1].max((c2[j] - 2.0 * c1[j] + c0[j]).abs());
+                }
+            }
+            if r + 2 < r1 {
+                let (c1, c2, c3) = (at(1), at(2), at(3));
+                for j in 0..jn {
+                    let x = c3[j] - 3.0 * c2[j] + 3.0 * c1[j] - c0[j];
+                    dd[j][2] = dd[j][2].max(x.abs());
+                }
+            }
+        }
+        let s = grid.spacing;
+        for (j, o) in out.iter_mut().enumerate() {
+            let (d1, d2, d3) = (dd[j][0] / s, dd[j][1] / (s * s), dd[j][2] / (s * s * s));
+            // |v| <= d1 u1 and |v''| <= d3 u1^3 + 3 d2 u1 u2 + d1 u3 between kinks.
+            let e = TAYLOR * h * h / 8.0 * (d3 * u1 * u1 * u1 + 3.0 * d2 * u1 * u2 + d1 * u3);
+            *o = d1 * u1 + e <= d.bounds.hi[jn + j] * (1.0 - 1e-9);
+        }
+    }
+
     /// Per point and joint (`out[q * joints + j]`), whether the reference
     /// (`S_0`) meets the search bounds.
     #[inline(always)]
-    fn ref_ok(&self, d: &SegData, out: &mut Vec<bool>) {
+    fn ref_ok(&self, d: &SegData, skip: &[bool], out: &mut Vec<bool>) {
         let jn = d.cols.len();
         let b = &d.bounds;
         out.clear();
         out.resize(d.n * jn, true);
+        if skip.iter().all(|&x| x) {
+            return;
+        }
         let m0 = usize::from(d.pos_skip);
         for q in 0..d.n {
             let (sts, ns) = self.stencils(d.p0, d.n, q);
@@ -1880,7 +1944,7 @@ impl Engine<'_> {
                     let g2 = &d.v[d.at(cp, 0, m)..][..jn];
                     for j in 0..jn {
                         let e = (w[0] * g0[j] + w[1] * g1[j] + w[2] * g2[j]).abs();
-                        o[j] &= f[j] + e <= hi[j] && f[j] - e >= lo[j];
+                        o[j] &= skip[j] | (f[j] + e <= hi[j] && f[j] - e >= lo[j]);
                     }
                 }
             }
@@ -2293,16 +2357,26 @@ impl Engine<'_> {
         let mut ok = Vec::new();
         let mut mask = Vec::new();
         let caps = vec![l_n as f64; jn];
-        let want = vec![true; jn];
+        let mut want = vec![true; jn];
         let mut out = vec![None; jn];
         let cols: Vec<usize> = (0..jn).collect();
+        let (mut calm, mut calm_ref) = (Vec::new(), Vec::new());
         for (r, (lv, st)) in levels.chunks_mut(jn).zip(status.chunks_mut(jn)).enumerate() {
             if self.fail_fast && stop.load(Ordering::Relaxed) {
                 return;
             }
             let s = s0 + r;
             self.build(s, None, &cols, &mut d, &mut sc);
-            self.ref_ok(&d, &mut ok);
+            // Joints whose reference or full motion keeps clear of the limits
+            // on the whole range skip those point checks.
+            self.quiet(&d, 0, &mut calm_ref);
+            self.quiet(&d, l_n, &mut calm);
+            for j in 0..jn {
+                calm_ref[j] &= d.pos_clear[j];
+                want[j] = !(calm[j] && d.pos_clear[j]);
+                out[j] = (!want[j]).then_some(l_n as f64);
+            }
+            self.ref_ok(&d, &calm_ref, &mut ok);
             mask.clear();
             for q in 0..d.n {
                 let own = self.pts.owner[d.p0 + q] as usize == s;

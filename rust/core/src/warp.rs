@@ -138,6 +138,44 @@ impl TimeWarp {
         self.piece(i, tau)
     }
 
+    /// Upper bounds on the first three derivatives of `u` (by magnitude)
+    /// over `[tau_lo, tau_hi]` (linear beyond the beats), from each piece's
+    /// polynomial coefficients.
+    pub fn rate_bounds(&self, tau_lo: f64, tau_hi: f64) -> [f64; 3] {
+        let n = self.pieces.len();
+        let t = &self.times;
+        let mut b = [0.0f64; 3];
+        if tau_lo < t[0] {
+            b[0] = b[0].max(self.rates[0].abs());
+        }
+        if tau_hi >= t[n] {
+            b[0] = b[0].max(self.rates[n].abs());
+        }
+        let first = t
+            .partition_point(|&x| x <= tau_lo)
+            .saturating_sub(1)
+            .min(n - 1);
+        for i in first..n {
+            if t[i] > tau_hi {
+                break;
+            }
+            let (c, h) = (&self.pieces[i], t[i + 1] - t[i]);
+            // |p^(m)(s)| <= sum_k |c_k| k! / (k - m)! for s in [0, 1].
+            let mut hm = 1.0;
+            for (m, bm) in b.iter_mut().enumerate() {
+                let d = m + 1;
+                hm *= h;
+                let mut sum = 0.0;
+                for (k, &ck) in c.iter().enumerate().skip(d) {
+                    let falling: f64 = ((k - d + 1)..=k).map(|x| x as f64).product();
+                    sum += ck.abs() * falling;
+                }
+                *bm = bm.max(sum / hm);
+            }
+        }
+        b
+    }
+
     /// [`Self::eval`] for queries in order: `hint` (any value at first) is
     /// the piece of the last one, so the next is found without a search.
     #[inline]
@@ -287,6 +325,24 @@ fn bernstein_positive(b: [f64; 5], depth: u32) -> bool {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn rate_bounds_hold() {
+        let w = TimeWarp::new(&[0.0, 0.5, 0.9, 1.5, 2.0, 2.3]).unwrap();
+        for (lo, hi) in [(0.1, 0.4), (0.3, 1.6), (-1.0, 3.0), (2.1, 2.2)] {
+            let b = w.rate_bounds(lo, hi);
+            for k in 0..=2000 {
+                let t = lo + (hi - lo) * k as f64 / 2000.0;
+                let e = w.eval(t);
+                for m in 0..3 {
+                    assert!(
+                        e[m + 1].abs() <= b[m] * (1.0 + 1e-12),
+                        "{lo} {hi} {t} {m}: {e:?} {b:?}"
+                    );
+                }
+            }
+        }
+    }
     use super::*;
 
     #[test]
