@@ -11,6 +11,7 @@
 
 use crate::error::{check_finite, check_len, invalid, Result};
 use crate::scale::Limits;
+use multiversion::multiversion;
 
 /// Relative allowance on the velocity and acceleration limits (round-off).
 const RELATIVE: f64 = 1e-9;
@@ -22,6 +23,7 @@ const ABSOLUTE: f64 = 1e-12;
 /// points. `a[m]` and `b[m]` are the pieces' `m`-th time derivatives at `t`,
 /// `(t.len(), joints)` row-major, for `m` below 2 (positions, velocities) or
 /// 3 (accelerations too, which are then checked when `limits` has them).
+#[multiversion(targets("x86_64+avx2+fma"))]
 pub fn blend_within(
     t: &[f64],
     t0: f64,
@@ -110,20 +112,30 @@ pub fn blend_within(
                 }
             }
         }
-        let ok = match m {
-            0 => within(&g, n, joints, |j, q, e| {
-                q + e <= limits.upper[j] + ABSOLUTE && q - e >= limits.lower[j] - ABSOLUTE
-            }),
-            1 => within(&g, n, joints, |j, v, e| {
-                v.abs() + e <= limits.velocity[j] * (1.0 - RELATIVE)
-            }),
+        // Per joint: positions within [lo, hi]; rates within [-hi, hi].
+        let (lo, hi): (Vec<f64>, Vec<f64>) = match m {
+            0 => (
+                limits.lower.iter().map(|x| x - ABSOLUTE).collect(),
+                limits.upper.iter().map(|x| x + ABSOLUTE).collect(),
+            ),
+            1 => {
+                let v: Vec<f64> = limits
+                    .velocity
+                    .iter()
+                    .map(|x| x * (1.0 - RELATIVE))
+                    .collect();
+                (v.iter().map(|x| -x).collect(), v)
+            }
             _ => {
-                let am = acc.unwrap_or(&[]);
-                within(&g, n, joints, |j, x, e| {
-                    x.abs() + e <= am[j] * (1.0 - RELATIVE)
-                })
+                let a: Vec<f64> = acc
+                    .unwrap_or(&[])
+                    .iter()
+                    .map(|x| x * (1.0 - RELATIVE))
+                    .collect();
+                (a.iter().map(|x| -x).collect(), a)
             }
         };
+        let ok = within(&g, n, joints, &lo, &hi);
         if !ok {
             return Ok(false);
         }
@@ -131,9 +143,11 @@ pub fn blend_within(
     Ok(true)
 }
 
-/// Whether `ok(j, g, E)` holds at every point and joint of `g` (`(n, joints)`),
-/// with `E` the overshoot term of the module documentation. A NaN fails.
-fn within(g: &[f64], n: usize, joints: usize, ok: impl Fn(usize, f64, f64) -> bool) -> bool {
+/// Whether `lo <= g - E` and `g + E <= hi` at every point and joint of `g`
+/// (`(n, joints)`, bounds per joint), with `E` the overshoot term of the
+/// module documentation. A NaN fails.
+#[multiversion(targets("x86_64+avx2+fma"))]
+fn within(g: &[f64], n: usize, joints: usize, lo: &[f64], hi: &[f64]) -> bool {
     // c = |second difference| / 4 at the interior points (the ends take
     // their neighbour's); E = the largest c over a point and its neighbours.
     let mut c = vec![0.0; n * joints];
@@ -152,15 +166,24 @@ fn within(g: &[f64], n: usize, joints: usize, ok: impl Fn(usize, f64, f64) -> bo
         c.copy_within(joints..2 * joints, 0);
         c.copy_within((n - 2) * joints..(n - 1) * joints, (n - 1) * joints);
     }
+    let (lo, hi) = (&lo[..joints], &hi[..joints]);
     for i in 0..n {
-        let (lo, hi) = (i.saturating_sub(1), (i + 1).min(n - 1));
+        let (a, b) = (i.saturating_sub(1), (i + 1).min(n - 1));
+        let (ca, ci, cb) = (
+            &c[a * joints..(a + 1) * joints],
+            &c[i * joints..(i + 1) * joints],
+            &c[b * joints..(b + 1) * joints],
+        );
+        let gi = &g[i * joints..(i + 1) * joints];
+        let mut bad = false;
         for j in 0..joints {
-            let e = c[lo * joints + j]
-                .max(c[i * joints + j])
-                .max(c[hi * joints + j]);
-            if !ok(j, g[i * joints + j], e) {
-                return false;
-            }
+            let m = if ca[j] > ci[j] { ca[j] } else { ci[j] };
+            let e = if cb[j] > m { cb[j] } else { m };
+            // Written so that a NaN sample fails (and branch-free, to vectorise).
+            bad |= !((gi[j] + e <= hi[j]) & (gi[j] - e >= lo[j]));
+        }
+        if bad {
+            return false;
         }
     }
     true
