@@ -403,14 +403,20 @@ class Performer:
         """The next ``n`` beat intervals [s] predicted from the heard ones."""
         # The intervals since the last tempo change, at most _TREND of them.
         first = max(self._since, len(self._heard) - 1 - _TREND)
-        d = np.diff(self._heard[first:])
-        if d.size == 1:
+        h = self._heard[first:]
+        # A handful of values: plain floats beat array calls here.
+        d = [b - a for a, b in zip(h[:-1], h[1:], strict=True)]
+        if len(d) == 1:
             return np.full(n, d[0])
         # Least-squares line through (k, d[k]), in closed form.
-        x = np.arange(d.size, dtype=float) - (d.size - 1) / 2.0
-        slope = float(x @ (d - d.mean())) / float(x @ x)
-        ahead = d.mean() + slope * (d.size - (d.size - 1) / 2.0 + np.arange(n, dtype=float))
-        return np.clip(ahead, 0.5 * d[-1], 2.0 * d[-1])
+        m = len(d)
+        c = (m - 1) / 2.0
+        mean = sum(d) / m
+        slope = sum((k - c) * (x - mean) for k, x in enumerate(d)) / sum(
+            (k - c) ** 2 for k in range(m)
+        )
+        lo, hi = 0.5 * d[-1], 2.0 * d[-1]
+        return np.array([min(max(mean + slope * (m - c + i), lo), hi) for i in range(n)])
 
     def _observe(self, t: float) -> float | None:
         """Record a heard beat; return the time it was predicted at, if any."""

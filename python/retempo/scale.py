@@ -261,23 +261,22 @@ def _boundaries(lo: float, hi: float, blend: float, per_beat: int) -> FloatArray
     """Segment boundaries [beats]: the beats in (lo, hi), each beat split into
     ``per_beat`` rhythm frames. A sliver of a beat at either end joins its
     neighbour, and no segment is shorter than ``blend``."""
-    inner = np.arange(math.floor(lo) + 1, math.ceil(hi))
-    b = np.concatenate([[lo], inner[(inner > lo) & (inner < hi)], [hi]])
-    while b.size > 2 and b[1] - b[0] < max(0.5, blend):
-        b = np.delete(b, 1)
-    while b.size > 2 and b[-1] - b[-2] < max(0.5, blend):
-        b = np.delete(b, -2)
-    a, c = b[:-1], b[1:]
-    n = np.maximum(
-        1,
-        np.minimum(np.floor((c - a) * per_beat + 1e-9), np.floor((c - a) / blend + 1e-9)),
-    ).astype(int)
-    # Each interval [a, c] in n equal parts, as np.linspace would.
-    seg = np.repeat(np.arange(a.size), n)
-    k = np.arange(seg.size) - np.repeat(np.cumsum(n) - n, n) + 1
-    inner = a[seg] + k * ((c - a) / n)[seg]
-    inner[np.cumsum(n) - 1] = c
-    return np.concatenate([b[:1], inner])
+    # Plain floats: a live re-plan asks for a dozen, where array calls cost
+    # more than the arithmetic (the values are those np.linspace gives).
+    b = [float(lo)]
+    b += [float(x) for x in range(math.floor(lo) + 1, math.ceil(hi)) if lo < x < hi]
+    b.append(float(hi))
+    while len(b) > 2 and b[1] - b[0] < max(0.5, blend):
+        del b[1]
+    while len(b) > 2 and b[-1] - b[-2] < max(0.5, blend):
+        del b[-2]
+    out = [b[0]]
+    for a, c in zip(b[:-1], b[1:], strict=True):
+        n = max(1, min(math.floor((c - a) * per_beat + 1e-9), math.floor((c - a) / blend + 1e-9)))
+        step = (c - a) / n
+        out += [a + k * step for k in range(1, n)]
+        out.append(c)
+    return np.array(out)
 
 
 def _sample_weights(u: FloatArray, kp: FloatArray, levels: int, window: float, sparse: float):
