@@ -47,9 +47,13 @@ class Plan:
         return np.array([idx[n] for n in self.scaled], dtype=int)
 
     def source_columns(self) -> FloatArray:
-        """The trajectory's positions of the scaled joints."""
+        """The trajectory's positions of the scaled joints (read-only)."""
         idx = [self.trajectory.index(n) for n in self.scaled]
-        return self.trajectory.positions[:, idx]
+        if idx == list(range(len(self.trajectory.joint_names))):
+            return self.trajectory.positions  # already read-only: no copy needed
+        out = self.trajectory.positions[:, idx]
+        out.flags.writeable = False
+        return out
 
     def source_time(self, tau: Any) -> FloatArray:
         """Source-motion time [s] that plays at output time ``tau`` [s]."""
