@@ -1,7 +1,8 @@
 """Latency of the online performer (issue 6, "Speed").
 
 The case: a 30-joint synthetic dance (``retempo.examples.synthetic_dance``,
-64 beats at 110 BPM, 120 fps) under velocity limits of 60 % of its own peak
+256 beats at 110 BPM, 120 fps: a 2-minute performance) under velocity
+limits of 60 % of its own peak
 speed (so the weight search binds), position limits of its range + 0.2 rad,
 at a 200 Hz control rate. The heard beats ramp from 110 to 130 BPM with
 +-10 ms jitter, after one count-in beat.
@@ -9,7 +10,9 @@ at a 200 Hz control rate. The heard beats ramp from 110 to 130 BPM with
 - ``command(t)`` latency: every 200 Hz tick of a whole performance, timed one
   call at a time with ``time.perf_counter_ns``. Target p99 <= 50 us.
 - ``push_beat`` latency: each heard beat (prediction, kernel re-plan over the
-  window, transition checks). Target p99 <= 2 ms.
+  window, transition checks). Target p99 <= 2 ms. The first push that plans
+  (from rest, once per performance) is also printed on its own: it is the
+  slowest, as its transition from rest fails and a second plan is tried.
 
 Prints the percentiles; never fails on a missed target.
 Run: ``.venv/bin/python benches/bench_perform.py [--quick]``.
@@ -91,9 +94,9 @@ def kernel_times(performer: Performer, heard: np.ndarray) -> np.ndarray:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="16 beats instead of 64")
+    ap.add_argument("--quick", action="store_true", help="16 beats instead of 256")
     args = ap.parse_args()
-    performer, heard = build(16 if args.quick else 64)
+    performer, heard = build(16 if args.quick else 256)
     run(performer, heard)  # warm-up
     cmd, push = run(performer, heard)
     kernel = kernel_times(performer, heard)
@@ -112,6 +115,7 @@ def main() -> None:
         f"  of which the Rust re-plan kernel (one call per plan): p50 "
         f"{np.percentile(kernel, 50):8.1f} us  p99 {np.percentile(kernel, 99):8.1f} us"
     )
+    print(f"  the first plan, from rest (push 1, once per performance): {push[1]:8.1f} us")
 
 
 if __name__ == "__main__":
