@@ -1186,6 +1186,9 @@ struct SegData {
     plain: bool,
     /// Rows of `v` (a power of two, at least `n`).
     slots: usize,
+    /// Whether `v` holds the positions (`m = 0`): a plain build leaves them
+    /// out where no lane's positions can reach the bounds.
+    has_pos: bool,
     v: Vec<f64>,
     /// Per point: 0 own constant weights, 1 left blend zone, 2 right blend
     /// zone, 3 a neighbour's constant weights.
@@ -1208,6 +1211,7 @@ impl SegData {
             pos_clear: Vec::new(),
             plain: false,
             slots: 1,
+            has_pos: true,
             v: Vec::new(),
             side: Vec::new(),
         }
@@ -1481,6 +1485,8 @@ fn chain_weights(g: &Grid, u: f64, u1: f64, u2: f64) -> (usize, [[f64; 4]; 3]) {
 struct Lanes2<'a> {
     jn: usize,
     orders: usize,
+    /// The lowest order written (1: positions are not needed).
+    m0: usize,
     cols: &'a [usize],
     all: bool,
 }
@@ -1494,7 +1500,7 @@ impl Lanes2<'_> {
         let (c0, rest) = rows.split_at(jn);
         let (c1, rest) = rest.split_at(jn);
         let (c2, c3) = rest.split_at(jn);
-        for (mm, bm) in b.iter().enumerate().take(orders) {
+        for (mm, bm) in b.iter().enumerate().take(orders).skip(self.m0) {
             let o = &mut out[(c * orders + mm) * w..(c * orders + mm + 1) * w];
             if self.all {
                 spline_row(*bm, [c0, c1, c2, c3], o);
@@ -1638,12 +1644,35 @@ impl Engine<'_> {
         // Without neighbours' levels the values at a point do not depend on
         // the segment: pass 0 reuses the overlap of consecutive ranges.
         let plain = levels.is_none() && all;
-        let kept = if plain && d.plain && n <= d.slots && p0 >= d.p0 && p0 < d.p0 + d.n {
+        let pos_clear = if n > 0 {
+            let (ulo, uhi) = (self.pts.u[p0], self.pts.u[p1 - 1]);
+            let mut c = std::mem::take(&mut d.pos_clear);
+            self.positions_clear(ulo, uhi, cols, &mut c);
+            c
+        } else {
+            let mut c = std::mem::take(&mut d.pos_clear);
+            c.clear();
+            c.resize(cols.len(), true);
+            c
+        };
+        let pos_skip = pos_clear.iter().all(|&x| x);
+        let has_pos = !(plain && pos_skip);
+        let kept = if plain
+            && d.plain
+            && (d.has_pos || !has_pos)
+            && n <= d.slots
+            && p0 >= d.p0
+            && p0 < d.p0 + d.n
+        {
             (d.p0 + d.n).min(p1) - p0
         } else {
             d.slots = n.next_power_of_two().max(d.slots);
             0
         };
+        d.pos_clear = pos_clear;
+        d.pos_skip = pos_skip;
+        // Kept rows have positions only if the ones before did too.
+        d.has_pos = has_pos && (kept == 0 || d.has_pos);
         d.plain = plain;
         d.p0 = p0;
         d.n = n;
@@ -1651,15 +1680,6 @@ impl Engine<'_> {
         d.cols.extend_from_slice(cols);
         d.curves = l_n + 1;
         d.orders = orders;
-        if n > 0 {
-            let (ulo, uhi) = (self.pts.u[p0], self.pts.u[p1 - 1]);
-            self.positions_clear(ulo, uhi, cols, &mut d.pos_clear);
-            d.pos_skip = d.pos_clear.iter().all(|&x| x);
-        } else {
-            d.pos_clear.clear();
-            d.pos_clear.resize(cols.len(), true);
-            d.pos_skip = true;
-        }
         d.bounds.lo.clear();
         d.bounds.hi.clear();
         for mm in 0..3 {
@@ -1696,7 +1716,7 @@ impl Engine<'_> {
             let (lv, t) = match (levels, other) {
                 (Some(lv), Some(t)) => (lv, t),
                 _ => {
-                    self.cumulative(u, u1, u2, cols, all, &mut d.v[row0..row0 + row]);
+                    self.cumulative(u, u1, u2, cols, all, d.has_pos, &mut d.v[row0..row0 + row]);
                     continue;
                 }
             };
@@ -1761,11 +1781,22 @@ impl Engine<'_> {
     /// rates `u1`, `u2`) into `out[(c * orders + m) * lanes + lane]`, in
     /// output time: the chain rule is folded into the basis weights.
     #[inline(always)]
-    fn cumulative(&self, u: f64, u1: f64, u2: f64, cols: &[usize], all: bool, out: &mut [f64]) {
+    #[allow(clippy::too_many_arguments)]
+    fn cumulative(
+        &self,
+        u: f64,
+        u1: f64,
+        u2: f64,
+        cols: &[usize],
+        all: bool,
+        positions: bool,
+        out: &mut [f64],
+    ) {
         let (jn, orders) = (self.model.joints, self.orders);
         let lanes = Lanes2 {
             jn,
             orders,
+            m0: usize::from(!positions),
             cols,
             all,
         };
@@ -2209,7 +2240,8 @@ impl Engine<'_> {
         let jn = d.cols.len();
         let (k, x) = self.layer_of(level);
         let mut best: Option<(usize, f64, usize, f64, f64)> = None;
-        for m in 0..self.orders {
+        // Without positions held, none can reach the bounds (`pos_skip`).
+        for m in usize::from(!d.has_pos)..self.orders {
             if !bnd.active(m) {
                 continue;
             }
