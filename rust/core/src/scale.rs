@@ -1270,39 +1270,51 @@ type WantFn<'a> = dyn FnMut(&Engine, &SegData, &mut Lanes) + 'a;
 /// of a B-spline's derivative), the blend weights' derivatives and the warp.
 fn position_overshoot(m: &Model, pts: &Points) -> Vec<f64> {
     let jn = m.joints;
-    // Per curve and joint: max|.|, max|'|, max|''| (in u).
-    let stats = |c: &OwnedCurve, j: usize| {
+    // Per curve and joint: max|.|, max|'|, max|''| (in u), rows outer so that
+    // the joints of a row are read together.
+    let stats = |c: &OwnedCurve| {
         let rows = c.grid.n_coefficients();
         let h = c.grid.spacing;
-        let v = |r: usize| c.coef[r * jn + j];
-        let (mut d0, mut d1, mut d2) = (0.0f64, 0.0f64, 0.0f64);
+        let (mut d0, mut d1, mut d2) = (vec![0.0f64; jn], vec![0.0f64; jn], vec![0.0f64; jn]);
         for r in 0..rows {
-            d0 = d0.max(v(r).abs());
+            let v0 = &c.coef[r * jn..(r + 1) * jn];
+            for j in 0..jn {
+                d0[j] = d0[j].max(v0[j].abs());
+            }
             if r + 1 < rows {
-                d1 = d1.max((v(r + 1) - v(r)).abs() / h);
+                let v1 = &c.coef[(r + 1) * jn..(r + 2) * jn];
+                for j in 0..jn {
+                    d1[j] = d1[j].max((v1[j] - v0[j]).abs() / h);
+                }
             }
             if r + 2 < rows {
-                d2 = d2.max((v(r + 2) - 2.0 * v(r + 1) + v(r)).abs() / (h * h));
+                let (v1, v2) = (
+                    &c.coef[(r + 1) * jn..(r + 2) * jn],
+                    &c.coef[(r + 2) * jn..(r + 3) * jn],
+                );
+                for j in 0..jn {
+                    d2[j] = d2[j].max((v2[j] - 2.0 * v1[j] + v0[j]).abs() / (h * h));
+                }
             }
         }
-        [d0, d1, d2]
+        (d0, d1, d2)
     };
     let u1 = pts.d1.iter().fold(0.0f64, |a, &x| a.max(x.abs()));
     let u2 = pts.d2.iter().fold(0.0f64, |a, &x| a.max(x.abs()));
     let h = pts.tau.windows(2).fold(0.0f64, |a, w| a.max(w[1] - w[0]));
     // max|alpha'| = 15/8 and max|alpha''| = 10/sqrt(3) on [0, 1].
     let (w1, w2) = (1.875 / m.blend, 5.774 / (m.blend * m.blend));
+    let r = stats(&m.curves[0]);
+    let layers: Vec<_> = m.curves[1..].iter().map(stats).collect();
     (0..jn)
         .map(|j| {
-            let r = stats(&m.curves[0], j);
-            let (mut b1, mut b2) = (r[1], r[2]);
-            for (k, c) in m.curves[1..].iter().enumerate() {
-                let f = stats(c, j);
+            let (mut b1, mut b2) = (r.1[j], r.2[j]);
+            for (k, f) in layers.iter().enumerate() {
                 // d_0 = f_0 - r.
                 let [d0, d1, d2] = if k == 0 {
-                    [f[0] + r[0], f[1] + r[1], f[2] + r[2]]
+                    [f.0[j] + r.0[j], f.1[j] + r.1[j], f.2[j] + r.2[j]]
                 } else {
-                    f
+                    [f.0[j], f.1[j], f.2[j]]
                 };
                 b1 += d1 + w1 * d0;
                 b2 += d2 + 2.0 * w1 * d1 + w2 * d0;
@@ -1895,6 +1907,7 @@ impl Engine<'_> {
     /// derivatives) and bounds on the warp's derivatives. The point checks of
     /// that curve then need not run. Only without acceleration limits (else
     /// every lane is `false`).
+    #[inline(always)]
     fn quiet(&self, d: &SegData, c: usize, out: &mut Vec<bool>) {
         let jn = d.cols.len();
         out.clear();
