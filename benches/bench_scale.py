@@ -156,7 +156,7 @@ def scale_breakdown(case: Case) -> tuple[float, list[tuple[str, float]]]:
         ("fit_hierarchy", "fit_hierarchy (Rust LSQ, 5 levels)"),
         ("_reference", "reference curve (numpy + Rust fit)"),
         ("_measure", "report: limits on the 4x dense grid (Rust)"),
-        ("_retained", "report: retained energy (python loop)"),
+        ("_retained", "report: retained energy (Rust segment energies)"),
         ("ScaleResult", "result: evaluate at output samples"),
     ]
     with ExitStack() as stack:
