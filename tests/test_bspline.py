@@ -404,3 +404,34 @@ def test_fresh_outputs_are_independent_and_outlive_their_call():
     np.testing.assert_array_equal(pickle.loads(pickle.dumps(b)), b)
     h = fit_hierarchy(u, np.sin(u), 3, 1.0)
     assert not np.shares_memory(h(u), h(u))
+
+
+@given(
+    seed=st.integers(0, 10_000),
+    n=st.integers(1, 12),
+    cuts=st.integers(1, 6),
+)
+def test_segment_energy_is_the_integral_of_the_square(seed, n, cuts):
+    rng = np.random.default_rng(seed)
+    origin, spacing = rng.uniform(-2, 2), rng.uniform(0.1, 2.0)
+    c = rng.normal(size=(n + 3, 2))
+    lo, hi = origin, origin + n * spacing
+    b = np.sort(np.concatenate([[lo, hi], rng.uniform(lo, hi, cuts)]))
+    assume(np.all(np.diff(b) > 1e-9))
+    e = retempo._core.segment_energy(c, origin, spacing, b)
+    s = UniformBSpline(c, spacing, origin=origin)
+    for k in range(b.size - 1):
+        u = np.linspace(b[k], b[k + 1], 4001)
+        f2 = s(u) ** 2
+        want = np.sum((f2[1:] + f2[:-1]) / 2 * np.diff(u)[:, None], axis=0)  # trapezoid
+        np.testing.assert_allclose(e[k], want, rtol=1e-5, atol=1e-9)
+
+
+def test_segment_energy_names_bad_boundaries():
+    c = np.ones((7, 1))
+    with pytest.raises(retempo.RetempoError, match="boundaries"):
+        retempo._core.segment_energy(c, 0.0, 1.0, np.array([0.0, 5.0]))
+    with pytest.raises(retempo.RetempoError, match="boundaries"):
+        retempo._core.segment_energy(c, 0.0, 1.0, np.array([1.0, 1.0]))
+    with pytest.raises(retempo.RetempoError, match="boundaries"):
+        retempo._core.segment_energy(c, 0.0, 1.0, np.array([0.5, np.nan]))

@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import retempo
 from retempo import _core
@@ -295,3 +297,44 @@ def test_perform_cli_with_beats_file(tmp_path, dance):
     import json
 
     assert json.loads(report.read_text())["beats"] == heard.size
+
+
+@given(
+    seed=st.integers(0, 10_000),
+    n=st.integers(3, 60),
+    d=st.floats(0.05, 2.0),
+    scale=st.floats(0.1, 3.0),
+    acc=st.booleans(),
+)
+def test_core_transition_check_matches_the_definition(seed, n, d, scale, acc):
+    # The core's blend-and-check (used for every re-plan) against the numpy
+    # definition of Performer._within on the blended samples.
+    rng = np.random.default_rng(seed)
+    joints = 3
+    t = np.linspace(0.0, d, n)
+    orders = 3 if acc else 2
+    a = [np.ascontiguousarray(scale * rng.normal(size=(n, joints))) for _ in range(orders)]
+    b = [np.ascontiguousarray(scale * rng.normal(size=(n, joints))) for _ in range(orders)]
+    lo, hi = -np.full(joints, 2.0), np.full(joints, 2.0)
+    vel = np.full(joints, 3.0)
+    am = np.full(joints, 4.0) if acc else None
+    piece = type("Piece", (), {"end": math.inf})()
+    blend = retempo.perform._Blend(piece, piece, 0.0, d)
+    x = np.clip(t / d, 0.0, 1.0)
+    g = [blend._combine(x, a, b, k) for k in range(orders)]
+
+    class Limits:
+        _lo_b, _hi_b, _vel, _acc = lo, hi, vel, am
+
+    want = Performer._within(Limits(), g)  # type: ignore[arg-type]
+    got = _core.blend_within(t, 0.0, d, a, b, lo, hi, vel, am)
+    if want != got:
+        # Only a sample within round-off of a bound may decide differently.
+        q, v = g[0], g[1]
+        near = min(np.min(np.abs(np.abs(q) - 2.0)), np.min(np.abs(np.abs(v) - 3.0)))
+        assert near < 1e-6
+    bad = [x.copy() for x in a]
+    bad[1][n // 2, 0] = np.nan
+    assert not _core.blend_within(t, 0.0, d, bad, b, lo, hi, vel, am)
+    with pytest.raises(RetempoError):
+        _core.blend_within(t, 0.0, d, [x[:-1] for x in a], b, lo, hi, vel, am)
