@@ -155,9 +155,9 @@ def scale_breakdown(case: Case) -> tuple[float, list[tuple[str, float]]]:
         ("_sample_weights", "dense/sparse sample weights"),
         ("fit_hierarchy", "fit_hierarchy (Rust LSQ, 5 levels)"),
         ("_reference", "reference curve (numpy + Rust fit)"),
-        ("_measure", "report: limits on the 4x dense grid (Rust)"),
+        ("_measure", "report: limits on the 4x dense grid + output samples"),
         ("_retained", "report: retained energy (Rust segment energies)"),
-        ("ScaleResult", "result: evaluate at output samples"),
+        ("ScaleResult", "result: trajectory from those samples"),
     ]
     with ExitStack() as stack:
         stack.enter_context(patched(mod, "_core", CoreProxy()))

@@ -128,11 +128,14 @@ class ScaleResult:
         keypose_beats: FloatArray,
         boundaries: FloatArray,
         report: ScaleReport,
+        samples: FloatArray | None = None,
     ) -> None:
         self._plan = plan
         self._scaled = scaled
         self._cols = plan.scaled_columns
-        self.trajectory: JointTrajectory = plan.assemble(scaled.evaluate(plan.times, 0))
+        # `samples`: the scaled joints at the output times, when already evaluated.
+        q = scaled.evaluate(plan.times, 0) if samples is None else samples
+        self.trajectory: JointTrajectory = plan.assemble(q)
         self.weights: FloatArray = scaled.weights()
         """Layer weights, (segments, levels, joints) over the scaled joints, in [0, 1]."""
         self.levels: FloatArray = scaled.levels()
@@ -355,19 +358,25 @@ def _interp_rows(x: Any, xp: FloatArray, fp: FloatArray) -> FloatArray:
     return fp[i] + t * (fp[i + 1] - fp[i])
 
 
-def _measure(plan: Plan, scaled: Any) -> tuple[float, float, float | None]:
-    t0, t1 = plan.times[0], plan.times[-1]
-    n = max(2, (plan.times.size - 1) * _DENSE + 1)
-    dense = np.linspace(t0, t1, n)
+def _measure(plan: Plan, scaled: Any) -> tuple[tuple[float, float, float | None], FloatArray]:
+    """The report's limits on a grid ``_DENSE`` times denser than the output
+    (each output interval split evenly, so that every ``_DENSE``-th point is an
+    output sample), and the scaled joints' positions at the output samples,
+    from one pass."""
+    t = plan.times
+    frac = np.arange(_DENSE) / _DENSE
+    dense = np.concatenate([(t[:-1, None] + np.diff(t)[:, None] * frac).ravel(), t[-1:]])
     lim = plan.limits
     acc = None if lim.acceleration is None else np.ascontiguousarray(lim.acceleration)
-    return scaled.extremes(
+    pos, vel, a, samples = scaled.extremes_sampling(
         dense,
+        _DENSE,
         np.ascontiguousarray(lim.lower),
         np.ascontiguousarray(lim.upper),
         np.ascontiguousarray(lim.velocity),
         acc,
     )
+    return (pos, vel, a), samples
 
 
 def _retained(hier: Hierarchy, weights: FloatArray, boundaries: FloatArray) -> FloatArray:
@@ -544,7 +553,7 @@ def scale(
         }
         for s, j, info in problems
     ]
-    pos, vel, acc = _measure(plan, scaled)
+    (pos, vel, acc), samples = _measure(plan, scaled)
     kp_out = scaled.beat_times(kp) if kp.size else np.zeros(0)
     if kp.size:
         original = _interp_rows(plan.source.to_time(kp), plan.trajectory.times, src)
@@ -563,7 +572,7 @@ def scale(
         problems=details,
         speed=float(plan.source.duration / plan.target.duration) if plan.target.duration else None,
     )
-    result = ScaleResult(plan, scaled, kp, bounds, report)
+    result = ScaleResult(plan, scaled, kp, bounds, report, samples=samples)
     result.pinned = pinned
     if not scaled.feasible:
         listed = "; ".join(

@@ -842,16 +842,38 @@ impl Scaled {
     /// max |v| / v_max and, when `limits` has accelerations, max |a| / a_max
     /// over the output times `tau` [s], without storing the trajectory.
     pub fn extremes(&self, tau: &[f64], limits: &Limits) -> Result<(f64, f64, Option<f64>)> {
+        self.extremes_sampling(tau, limits, 1, &mut [])
+    }
+
+    /// [`Self::extremes`], also writing the positions at `tau[0]`,
+    /// `tau[every]`, `tau[2 every]`, ... into `out` (`ceil(len / every)`
+    /// rows of joints) when `out` is not empty: a dense check and the
+    /// samples on the coarser grid inside it in one pass.
+    pub fn extremes_sampling(
+        &self,
+        tau: &[f64],
+        limits: &Limits,
+        every: usize,
+        out: &mut [f64],
+    ) -> Result<(f64, f64, Option<f64>)> {
         let jn = self.model.joints;
         validate_limits(limits, jn)?;
         check_finite("tau", tau)?;
+        if every == 0 {
+            return Err(invalid("every", "must be >= 1"));
+        }
+        let keep = !out.is_empty();
+        if keep {
+            check_len("out", out.len(), tau.len().div_ceil(every) * jn)?;
+        }
         let orders = if limits.acceleration.is_some() { 3 } else { 2 };
-        let chunks = split(tau.len());
+        // Pieces start on a kept sample, so each writes rows of its own.
+        let chunks = split(tau.len()).div_ceil(every) * every;
         let inv_v: Vec<f64> = limits.velocity[..jn].iter().map(|v| 1.0 / v).collect();
         let inv_a: Option<Vec<f64>> = limits
             .acceleration
             .map(|a| a[..jn].iter().map(|v| 1.0 / v).collect());
-        let measure = |t: &[f64], first: usize| {
+        let measure = |t: &[f64], first: usize, o: &mut [f64]| {
             // Per-joint maxima in lanes of their own, so that the updates
             // vectorise; folded at the end.
             let (mut ep, mut ev, mut ea) = (vec![0.0f64; jn], vec![0.0f64; jn], vec![0.0f64; jn]);
@@ -861,8 +883,11 @@ impl Scaled {
                 first,
                 orders,
                 #[inline(always)]
-                |_, th| {
+                |i, th| {
                     let (q, v) = (&th[..jn], &th[jn..2 * jn]);
+                    if keep && i % every == 0 {
+                        o[i / every * jn..(i / every + 1) * jn].copy_from_slice(q);
+                    }
                     for j in 0..jn {
                         let x = (q[j] - upper[j]).max(lower[j] - q[j]);
                         ep[j] = if x > ep[j] { x } else { ep[j] };
@@ -883,13 +908,21 @@ impl Scaled {
                 [top(&ep), top(&ev), top(&ea)]
             })
         };
+        let rows = chunks / every * jn;
         let parts = if chunks >= tau.len() {
-            vec![measure(tau, 0)?]
+            vec![measure(tau, 0, out)?]
+        } else if keep {
+            use rayon::prelude::*;
+            tau.par_chunks(chunks)
+                .zip(out.par_chunks_mut(rows))
+                .enumerate()
+                .map(|(c, (t, o))| measure(t, c * chunks, o))
+                .collect::<Result<Vec<[f64; 3]>>>()?
         } else {
             use rayon::prelude::*;
             tau.par_chunks(chunks)
                 .enumerate()
-                .map(|(c, t)| measure(t, c * chunks))
+                .map(|(c, t)| measure(t, c * chunks, &mut []))
                 .collect::<Result<Vec<[f64; 3]>>>()?
         };
         let e = parts.iter().fold([0.0f64; 3], |a, b| {

@@ -9,7 +9,7 @@ use pyo3::types::PyDict;
 use retempo_core::scale::{self, Curve, Limits, Options, Scaled, Status};
 use retempo_core::{Grid, TimeWarp};
 
-use crate::{slice as contiguous, slice2 as contiguous2, to_py, RetempoError};
+use crate::{pooled, slice as contiguous, slice2 as contiguous2, to_py, RetempoError};
 
 fn grid(arg: &str, origin: f64, spacing: f64, rows: usize) -> PyResult<Grid> {
     if rows < 4 {
@@ -55,10 +55,11 @@ impl PyScaled {
     ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let t = contiguous("tau", &tau)?;
         let jn = self.inner.n_joints();
-        let mut out = vec![0.0; t.len() * jn];
+        // Every element is written, so a pooled buffer needs no zeroing.
+        let mut out = retempo_core::pool::take_any(t.len() * jn);
         py.detach(|| self.inner.evaluate(t, nu, &mut out))
             .map_err(to_py)?;
-        out.into_pyarray(py).reshape([t.len(), jn])
+        pooled(py, out, t.len(), jn)
     }
 
     /// Derivatives 0..orders of the output at times `tau` [s]; shape
@@ -92,6 +93,35 @@ impl PyScaled {
         let limits = limits(&lower, &upper, &velocity, acceleration.as_ref())?;
         let t = contiguous("tau", &tau)?;
         py.detach(|| self.inner.extremes(t, &limits)).map_err(to_py)
+    }
+
+    /// `extremes` on the dense times `tau`, and the positions at every
+    /// `every`-th of them, (ceil(len(tau) / every), joints), from the same pass.
+    #[pyo3(signature = (tau, every, lower, upper, velocity, acceleration=None))]
+    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    fn extremes_sampling<'py>(
+        &self,
+        py: Python<'py>,
+        tau: PyReadonlyArray1<'py, f64>,
+        every: usize,
+        lower: PyReadonlyArray1<'py, f64>,
+        upper: PyReadonlyArray1<'py, f64>,
+        velocity: PyReadonlyArray1<'py, f64>,
+        acceleration: Option<PyReadonlyArray1<'py, f64>>,
+    ) -> PyResult<(f64, f64, Option<f64>, Bound<'py, PyArray2<f64>>)> {
+        let limits = limits(&lower, &upper, &velocity, acceleration.as_ref())?;
+        let t = contiguous("tau", &tau)?;
+        let jn = self.inner.n_joints();
+        let rows = if every == 0 {
+            0
+        } else {
+            t.len().div_ceil(every)
+        };
+        let mut out = retempo_core::pool::take_any(rows * jn);
+        let (p, v, a) = py
+            .detach(|| self.inner.extremes_sampling(t, &limits, every, &mut out))
+            .map_err(to_py)?;
+        Ok((p, v, a, pooled(py, out, rows, jn)?))
     }
 
     /// Detail level per segment and joint, (segments, joints), in [0, levels].
