@@ -155,7 +155,7 @@ def scale_breakdown(case: Case) -> tuple[float, list[tuple[str, float]]]:
         ("_sample_weights", "dense/sparse sample weights"),
         ("fit_hierarchy", "fit_hierarchy (Rust LSQ, 5 levels)"),
         ("_reference", "reference curve (numpy + Rust fit)"),
-        ("_measure", "report: limits on the 4x dense grid + output samples"),
+        ("_measure", "report: 4x dense limit check + output samples"),
         ("_retained", "report: retained energy (Rust segment energies)"),
         ("ScaleResult", "result: trajectory from those samples"),
     ]
