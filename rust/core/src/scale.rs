@@ -72,16 +72,22 @@
 //! # Cost
 //!
 //! The per-point layer values do not depend on the levels: per segment they
-//! are evaluated once into `S_c = r + f_0 + .. + f_(c-1)` (cumulative, in
-//! output time) for all joints, and the searches then run over all joints at
-//! once. The first pass runs over segments in parallel (the calling thread
-//! and its pool, see `crate::par`), and
-//! the hot loops are compiled a second time for AVX2 + FMA, picked at run
-//! time. Positions are not checked for joints whose coefficient hull keeps
-//! clear of the limits near a segment. A 3-minute, 30-joint, 5-layer dance
-//! at 1.5x with 200 Hz output (~100k check points, velocity limits binding)
-//! takes ~0.17 s of CPU, ~0.23 s with acceleration limits too (see the
-//! ignored `bench_three_minute_dance` test).
+//! are evaluated once into `S_c = r + f_0 + .. + f_(c-1)` (in output time)
+//! for all joints, from the cumulative curves refined onto the finest grid
+//! ([`Fine`], one basis for all of them), and the searches then run over all
+//! joints at once. Consecutive segments share their overlap in place (a
+//! ring over the check points). The first pass runs over segments in
+//! parallel (the calling thread and its pool, see `crate::par`), and the hot
+//! loops are compiled a second time for AVX2 + FMA, picked at run time.
+//! Positions are not evaluated or checked where a joint's coefficient hull
+//! keeps clear of the limits near a segment, and a joint whose reference or
+//! full motion provably keeps the velocity limit there (hull bounds on its
+//! derivatives and the warp's) skips those point checks. With the levels
+//! fixed, every segment's output is one spline on the finest grid
+//! ([`Baked`]). A 3-minute, 30-joint, 5-layer dance at 1.5x with 200 Hz
+//! output (~100k check points, velocity limits binding) takes ~0.11 s of
+//! CPU, ~0.15 s with acceleration limits too (see the ignored
+//! `bench_three_minute_dance` test).
 
 use crate::bspline::{basis, quintic_alpha, refine_raw, Grid};
 use crate::error::{check_finite, check_len, invalid, CoreError, Result};
