@@ -74,7 +74,7 @@
 //! The per-point layer values do not depend on the levels: per segment they
 //! are evaluated once into `S_c = r + f_0 + .. + f_(c-1)` (in output time)
 //! for all joints, from the cumulative curves refined onto the finest grid
-//! ([`Fine`], one basis for all of them), and the searches then run over all
+//! (`Fine`, one basis for all of them), and the searches then run over all
 //! joints at once. Consecutive segments share their overlap in place (a
 //! ring over the check points). The first pass runs over segments in
 //! parallel (the calling thread and its pool, see `crate::par`), and the hot
@@ -84,7 +84,7 @@
 //! full motion provably keeps the velocity limit there (hull bounds on its
 //! derivatives and the warp's) skips those point checks. With the levels
 //! fixed, every segment's output is one spline on the finest grid
-//! ([`Baked`]). A 3-minute, 30-joint, 5-layer dance at 1.5x with 200 Hz
+//! (`Baked`). A 3-minute, 30-joint, 5-layer dance at 1.5x with 200 Hz
 //! output (~100k check points, velocity limits binding) takes ~0.11 s of
 //! CPU, ~0.15 s with acceleration limits too (see the ignored
 //! `bench_three_minute_dance` test).
