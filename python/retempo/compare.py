@@ -10,7 +10,7 @@ import numpy as np
 from . import baselines
 from ._plan import resolve
 from .errors import InfeasibleError
-from .scale import _keypose_beats, scale
+from .scale import _interp_rows, _keypose_beats, scale
 from .trajectory import JointTrajectory
 
 __all__ = ["Comparison", "compare"]
@@ -87,17 +87,7 @@ def compare(
     outputs["pollard"] = baselines.pollard(trajectory, beats, **common)
     lim = plan.limits
     src = plan.source_columns()
-    kp_src = (
-        np.stack(
-            [
-                np.interp(plan.source.to_time(kp), trajectory.times, src[:, j])
-                for j in range(src.shape[1])
-            ],
-            axis=1,
-        )
-        if kp.size
-        else np.zeros((0, src.shape[1]))
-    )
+    kp_src = _interp_rows(plan.source.to_time(kp), trajectory.times, src)
     kp_times = np.asarray(plan.target.to_time(kp), dtype=float)
     beat = float(np.median(np.diff(plan.target.times)))
 
@@ -120,7 +110,7 @@ def compare(
         v = np.diff(q, axis=0) / np.diff(t.times)[:, None]
         viol = float(max(0.0, np.max(q - lim.upper), np.max(lim.lower - q)))
         if kp.size:
-            at = np.stack([np.interp(kp_times, t.times, q[:, j]) for j in range(q.shape[1])], 1)
+            at = _interp_rows(kp_times, t.times, q)
             kp_err = float(np.degrees(np.median(np.abs(at - kp_src).max(axis=1))))
             stops = _stop_times(t, cols, kp_times, 0.25 * beat)
             tempo = float(np.nanmean(np.abs(stops - kp_times)) * 1e3)

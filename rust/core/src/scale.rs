@@ -976,7 +976,7 @@ impl Scaled {
         let m = &self.model;
         let jn = m.joints;
         let (lo, hi) = m.domain();
-        let mut tmp = vec![0.0; 2 * orders * jn];
+        let mut tmp = vec![0.0; orders * jn];
         let mut th = vec![0.0; orders * jn];
         let (mut piece, mut seg) = (0, 0);
         for (i, &t) in tau.iter().enumerate() {
@@ -1533,7 +1533,7 @@ fn chain_weights(g: &Grid, u: f64, u1: f64, u2: f64) -> (usize, [[f64; 4]; 3]) {
 }
 
 /// Where [`Engine::cumulative`] writes: the lanes `cols` of `jn` joints.
-struct Lanes2<'a> {
+struct CurveRows<'a> {
     jn: usize,
     orders: usize,
     /// The lowest order written (1: positions are not needed).
@@ -1542,7 +1542,7 @@ struct Lanes2<'a> {
     all: bool,
 }
 
-impl Lanes2<'_> {
+impl CurveRows<'_> {
     /// Curve `c` (coefficients `coef`, interval `i`, weights `b`) into `out`.
     #[inline(always)]
     fn put(&self, i: usize, b: &[[f64; 4]; 3], coef: &[f64], c: usize, out: &mut [f64]) {
@@ -1844,7 +1844,7 @@ impl Engine<'_> {
         out: &mut [f64],
     ) {
         let (jn, orders) = (self.model.joints, self.orders);
-        let lanes = Lanes2 {
+        let lanes = CurveRows {
             jn,
             orders,
             m0: usize::from(!positions),
