@@ -128,14 +128,13 @@ class ScaleResult:
         keypose_beats: FloatArray,
         boundaries: FloatArray,
         report: ScaleReport,
-        samples: FloatArray | None = None,
+        samples: FloatArray,
     ) -> None:
         self._plan = plan
         self._scaled = scaled
         self._cols = plan.scaled_columns
-        # `samples`: the scaled joints at the output times, when already evaluated.
-        q = scaled.evaluate(plan.times, 0) if samples is None else samples
-        self.trajectory: JointTrajectory = plan.assemble(q)
+        # `samples`: the scaled joints at the output times (from the report's pass).
+        self.trajectory: JointTrajectory = plan.assemble(samples)
         self.weights: FloatArray = scaled.weights()
         """Layer weights, (segments, levels, joints) over the scaled joints, in [0, 1]."""
         self.levels: FloatArray = scaled.levels()
@@ -572,7 +571,7 @@ def scale(
         problems=details,
         speed=float(plan.source.duration / plan.target.duration) if plan.target.duration else None,
     )
-    result = ScaleResult(plan, scaled, kp, bounds, report, samples=samples)
+    result = ScaleResult(plan, scaled, kp, bounds, report, samples)
     result.pinned = pinned
     if not scaled.feasible:
         listed = "; ".join(

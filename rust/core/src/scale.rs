@@ -1637,7 +1637,6 @@ struct Engine<'a> {
     search_lanes: LaneBounds,
     detect: Vec<Bounds>,
     detect_lanes: LaneBounds,
-    raw: Vec<Bounds>,
     raw_lanes: LaneBounds,
     /// Per joint, a bound on the positions' overshoot term (see [`position_overshoot`]).
     pos_e: Vec<f64>,
@@ -2874,7 +2873,6 @@ pub fn scale(
         search_lanes: LaneBounds::new(&bounds_at(options.margin)),
         detect: bounds_at(0.5 * options.margin),
         detect_lanes: LaneBounds::new(&bounds_at(0.5 * options.margin)),
-        raw: bounds_at(0.0),
         raw_lanes: LaneBounds::new(&bounds_at(0.0)),
         pos_e: position_overshoot(&model, &pts),
     };
@@ -3109,7 +3107,7 @@ pub fn scale(
                         time: pts.tau[p],
                         beat: pts.u[p],
                         value,
-                        estimate: if limit == eng.raw[j].hi[m] {
+                        estimate: if limit == eng.raw_lanes.hi[m * joints + j] {
                             limit + excess
                         } else {
                             limit - excess
