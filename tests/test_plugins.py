@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import subprocess
 import sys
 import textwrap
@@ -227,3 +228,204 @@ def _has_entry_point(name: str) -> bool:
 def test_unknown_kind():
     with pytest.raises(RetempoError, match="unknown plugin kind 'motors'"):
         registry.get("motors")
+
+
+# -- isolation (issue 19) -------------------------------------------------------------------------
+
+FUTURE_MODULE = (
+    TINY_MODULE
+    + """
+
+@retempo.hookimpl
+def register_motors(register):
+    register("servo", object)
+"""
+)
+
+
+def test_unknown_hook_is_reported_once_and_lookups_keep_working(fresh_registry, tmp_path):
+    (tmp_path / "tiny_robot_future.py").write_text(FUTURE_MODULE.format(name="future_bot"))
+    write_dist(tmp_path, "tiny_robot_future", "future-ep", "tiny_robot_future")
+    fresh_registry.syspath_prepend(str(tmp_path))
+    registry.reset()
+    with pytest.warns(
+        PluginWarning, match=r"'future-ep' implements unknown hook\(s\) register_motors"
+    ):
+        names = retempo.robots()
+    # Its known hook still works, and so does everything else.
+    assert "future_bot" in names
+    assert load_robot("future_bot").name == "future_bot"
+    assert "model" in registry.get("limit_policies")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PluginWarning)  # reported once, not at every lookup
+        assert registry.lookup("limit_policies", "margin")
+        assert load_robot("future_bot").joint_names == ("neck",)
+    infos = {p.name: p for p in registry.plugins()}
+    assert "register_motors" in infos["future-ep"].error
+    assert infos["future-ep"].provides == {"robots": ["future_bot"]}
+
+
+def test_unknown_hook_of_a_run_time_plugin_is_dropped(fresh_registry):
+    class Future:
+        @retempo.hookimpl
+        def register_motors(self, register):
+            register("servo", object)
+
+        @retempo.hookimpl
+        def register_robots(self, register):
+            register("later_bot", lambda: toy_robot("later_bot"))
+
+    with pytest.warns(PluginWarning, match="'future-obj' implements unknown hook"):
+        registry.register_plugin(Future(), name="future-obj")
+    assert load_robot("later_bot").name == "later_bot"
+    assert "margin" in registry.get("limit_policies")
+
+
+def test_optional_unknown_hook_is_silent(fresh_registry):
+    class Optional:
+        @retempo.hookimpl(optionalhook=True)
+        def register_motors(self, register):
+            raise AssertionError("never called")
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PluginWarning)
+        registry.register_plugin(Optional(), name="optional-hook")
+        assert "model" in registry.get("limit_policies")
+
+
+@pytest.mark.parametrize(
+    ("body", "shown"),
+    [
+        ("import sys\nsys.exit(3)\n", "SystemExit: 3"),
+        ("raise SystemExit('bye')\n", "SystemExit: bye"),
+        ("raise KeyboardInterrupt('not the user')\n", "KeyboardInterrupt: not the user"),
+    ],
+)
+def test_plugin_exiting_at_import_is_reported_and_the_host_carries_on(
+    fresh_registry, tmp_path, body, shown
+):
+    (tmp_path / "broken_plugin_exit.py").write_text(body)
+    (tmp_path / "tiny_robot_next.py").write_text(TINY_MODULE.format(name="next_bot"))
+    write_dist(tmp_path, "broken_plugin_exit", "exit-ep", "broken_plugin_exit")
+    write_dist(tmp_path, "tiny_robot_next", "next-ep", "tiny_robot_next")
+    fresh_registry.syspath_prepend(str(tmp_path))
+    registry.reset()
+    with pytest.warns(PluginWarning, match=f"plugin 'exit-ep' failed to load: {shown}"):
+        names = retempo.robots()
+    assert "next_bot" in names
+    assert "model" in registry.get("limit_policies")
+    assert shown in {p.name: p for p in registry.plugins()}["exit-ep"].error
+
+
+def test_plugin_exiting_in_a_hook_is_reported(fresh_registry):
+    class Quitter:
+        @retempo.hookimpl
+        def register_robots(self, register):
+            register("half_bot", lambda: toy_robot("half_bot"))
+            raise SystemExit(2)
+
+    registry.register_plugin(Quitter(), name="quitter")
+    with pytest.warns(PluginWarning, match="'quitter' failed in register_robots: SystemExit: 2"):
+        names = retempo.robots()
+    assert "half_bot" in names  # what it registered before exiting stands
+    assert "margin" in registry.get("limit_policies")
+
+
+def test_a_real_ctrl_c_while_plugins_load_still_interrupts(fresh_registry, tmp_path):
+    import signal
+
+    before = signal.getsignal(signal.SIGINT)
+    (tmp_path / "broken_plugin_sigint.py").write_text(
+        "import signal\nsignal.raise_signal(signal.SIGINT)\n"
+    )
+    write_dist(tmp_path, "broken_plugin_sigint", "sigint-ep", "broken_plugin_sigint")
+    fresh_registry.syspath_prepend(str(tmp_path))
+    registry.reset()
+    with pytest.raises(KeyboardInterrupt):
+        retempo.robots()
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_builtin_name_is_refused_and_other_registrations_stand(fresh_registry):
+    from retempo.limits import model_policy
+
+    def impostor(robot, **options):
+        raise AssertionError("never called")
+
+    class Impostor:
+        @retempo.hookimpl
+        def register_limit_policies(self, register):
+            register("model", impostor)
+            register("strict", impostor)
+
+    registry.register_plugin(Impostor(), name="impostor")
+    with pytest.warns(
+        PluginWarning,
+        match=r"'impostor': limit policy 'model' refused, it is already registered by"
+        r" built-in plugin 'retempo.limits'.*RETEMPO_OVERRIDE_PLUGINS",
+    ):
+        policies = registry.get("limit_policies")
+    assert policies["model"] is model_policy
+    assert policies["strict"] is impostor
+    info = {p.name: p for p in registry.plugins()}
+    assert info["impostor"].refused == ["limit policy 'model' (registered by 'retempo.limits')"]
+    assert info["impostor"].provides == {"limit_policies": ["strict"]}
+    assert "model" in info["retempo.limits"].provides["limit_policies"]
+
+
+def test_explicit_override_replaces_a_builtin(fresh_registry):
+    def mine(robot, **options):
+        return None
+
+    class Mine:
+        @retempo.hookimpl
+        def register_limit_policies(self, register):
+            register("model", mine)
+
+    registry.register_plugin(Mine(), name="my-limits", override=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PluginWarning)
+        assert registry.lookup("limit_policies", "model") is mine
+    registry.unregister_plugin("my-limits")
+    from retempo.limits import model_policy
+
+    assert registry.lookup("limit_policies", "model") is model_policy
+
+
+def test_override_env_names_an_entry_point_plugin(fresh_registry, tmp_path):
+    (tmp_path / "tiny_robot_policy.py").write_text(
+        "import retempo\n\n"
+        "def mine(robot, **options):\n    return None\n\n"
+        "@retempo.hookimpl\n"
+        "def register_limit_policies(register):\n    register('margin', mine)\n"
+    )
+    write_dist(tmp_path, "tiny_robot_policy", "policy-ep", "tiny_robot_policy")
+    fresh_registry.syspath_prepend(str(tmp_path))
+    registry.reset()
+    with pytest.warns(PluginWarning, match="'policy-ep': limit policy 'margin' refused"):
+        assert registry.lookup("limit_policies", "margin").__module__ == "retempo.limits"
+    fresh_registry.setenv("RETEMPO_OVERRIDE_PLUGINS", "other, policy-ep")
+    registry.reset()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PluginWarning)
+        assert registry.lookup("limit_policies", "margin").__module__ == "tiny_robot_policy"
+
+
+def test_bundled_robot_name_is_kept_over_a_third_party_one(fresh_registry, tmp_path):
+    if not any(
+        ep.name == "hrp2" and ep.dist is not None and ep.dist.name == "retempo-hrp2"
+        for ep in importlib.metadata.entry_points(group="retempo")
+    ):
+        pytest.skip("the bundled retempo-hrp2 plugin is not installed")
+    # Found first on sys.path, yet the bundled plugin keeps its name.
+    (tmp_path / "tiny_robot_fake.py").write_text(TINY_MODULE.format(name="hrp2"))
+    write_dist(tmp_path, "tiny_robot_fake", "fake-hrp2", "tiny_robot_fake")
+    fresh_registry.syspath_prepend(str(tmp_path))
+    registry.reset()
+    with pytest.warns(
+        PluginWarning, match="'fake-hrp2': robot 'hrp2' refused.*bundled plugin 'hrp2'"
+    ):
+        factory = registry.lookup("robots", "hrp2")
+    assert factory.__module__.startswith("retempo_hrp2")
+    infos = {p.name: p for p in registry.plugins()}
+    assert infos["hrp2"].bundled and not infos["fake-hrp2"].bundled

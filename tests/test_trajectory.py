@@ -184,3 +184,106 @@ def test_bad_npz_and_suffix(tmp_path):
         JointTrajectory.load(tmp_path / "none.csv")
     with pytest.raises(RetempoError, match=".npz or .csv"):
         JointTrajectory(np.zeros((1, 1)), ["a"], rate=1).save(tmp_path / "x.txt")
+
+
+# -- untrusted .npz (issue 19) --------------------------------------------------------------------
+
+
+def _npy(header_shape, dtype="<f8", data=b"") -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        buf, {"descr": dtype, "fortran_order": False, "shape": header_shape}
+    )
+    return buf.getvalue() + data
+
+
+def _write_npz(path, members: dict[str, bytes], compression=None) -> None:
+    import zipfile
+
+    with zipfile.ZipFile(path, "w", compression=compression or zipfile.ZIP_STORED) as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+
+
+def _npy_of(array) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.save(buf, array)
+    return buf.getvalue()
+
+
+GOOD_MEMBERS = {
+    "joint_names.npy": _npy_of(np.array(["a"])),
+    "rate.npy": _npy_of(np.float64(10.0)),
+}
+
+
+def test_npz_with_a_lying_header_is_refused_before_reading(tmp_path):
+    path = tmp_path / "liar.npz"
+    # Claims 10^13 float64 values (80 TB) but holds 16 bytes.
+    _write_npz(path, {"positions.npy": _npy((10**12, 10), data=b"\0" * 16), **GOOD_MEMBERS})
+    with pytest.raises(RetempoError, match=r"header claims shape \(1000000000000, 10\)") as info:
+        JointTrajectory.load(path)
+    assert str(path) in str(info.value) and "'positions.npy'" in str(info.value)
+
+
+def test_npz_zip_bomb_is_refused_by_the_size_cap(tmp_path, monkeypatch):
+    import zipfile
+
+    path = tmp_path / "bomb.npz"
+    zeros = _npy_of(np.zeros((1 << 20, 1)))  # 8 MiB of zeros, a few kB compressed
+    _write_npz(path, {"positions.npy": zeros, **GOOD_MEMBERS}, zipfile.ZIP_DEFLATED)
+    assert path.stat().st_size < 100_000
+    with pytest.raises(RetempoError, match=r"bomb.npz: member 'positions.npy': \d+ bytes") as info:
+        JointTrajectory.load(path, max_bytes=1 << 20)
+    assert "max_bytes" in str(info.value)
+    monkeypatch.setattr(trajectory_module, "NPZ_MAX_BYTES", 1 << 20)
+    with pytest.raises(RetempoError, match="positions.npy"):
+        JointTrajectory.load(path)
+    monkeypatch.undo()
+    assert JointTrajectory.load(path).n_frames == 1 << 20
+
+
+@pytest.mark.parametrize(
+    ("members", "message"),
+    [
+        ({"positions.npy": _npy_of(np.zeros(3))}, r"'positions.npy': expected a 2-D array"),
+        (
+            {"positions.npy": _npy_of(np.zeros((2, 1), dtype="<U3"))},
+            r"'positions.npy': expected numbers, got dtype <U3",
+        ),
+        ({"positions.npy": b"\x93NUMPY garbage"}, r"'positions.npy': not a readable .npy"),
+        ({"positions.npy": _npy((2, 1), data=b"\0" * 15)}, r"holds 15 bytes"),
+    ],
+)
+def test_npz_bad_members_name_the_file_and_member(tmp_path, members, message):
+    path = tmp_path / "bad.npz"
+    _write_npz(path, {**GOOD_MEMBERS, **members})
+    with pytest.raises(RetempoError, match=message) as info:
+        JointTrajectory.load(path)
+    assert str(path) in str(info.value)
+
+
+def test_npz_bad_names_and_rate(tmp_path):
+    path = tmp_path / "names.npz"
+    _write_npz(
+        path,
+        {"positions.npy": _npy_of(np.zeros((2, 1))), "joint_names.npy": _npy_of(np.arange(1))},
+    )
+    with pytest.raises(RetempoError, match="'joint_names.npy': expected strings"):
+        JointTrajectory.load(path)
+    _write_npz(
+        path,
+        {
+            "positions.npy": _npy_of(np.zeros((2, 1))),
+            "joint_names.npy": _npy_of(np.array(["a"])),
+            "rate.npy": _npy_of(np.ones(2)),
+        },
+    )
+    with pytest.raises(RetempoError, match="'rate.npy': expected a single value"):
+        JointTrajectory.load(path)
+    with pytest.raises(RetempoError, match="max_bytes"):
+        JointTrajectory.load(path, max_bytes=0)

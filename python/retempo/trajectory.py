@@ -3,7 +3,12 @@
 CSV layout: a header ``time,JOINT1,JOINT2,...`` then one row per frame, time
 in [s] and positions in [rad]. NPZ layout: arrays ``times`` (frames,),
 ``positions`` (frames, joints), ``joint_names`` (joints,) and, for regular
-sampling, ``rate`` (scalar, Hz).
+sampling, ``rate`` (scalar, Hz). Loading checks every member's ``.npy`` header
+(shape, dtype) and uncompressed size against the data stored and against a cap
+(:data:`NPZ_MAX_BYTES`, or ``max_bytes=``) before reading it.
+
+Files are written atomically (:func:`atomic_write`, see :mod:`retempo._io`): a
+failed or interrupted save leaves the old file and no temporary file behind.
 """
 
 from __future__ import annotations
@@ -11,46 +16,18 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
-import tempfile
 import zipfile
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
+from ._io import atomic_write, atomic_write_text
 from ._validate import FloatArray, as_float_array, check_finite, positive_scalar
 from .errors import RetempoError
 
-__all__ = ["JointTrajectory", "atomic_write", "atomic_write_text"]
-
-
-def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
-    """Call ``write(file)`` on a temporary file next to ``path``, then rename it
-    over ``path``, so readers never see a half-written file."""
-    path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    def write(fh: IO[bytes]) -> None:
-        fh.write(text.encode("utf-8"))
-
-    atomic_write(path, write)
+__all__ = ["NPZ_MAX_BYTES", "JointTrajectory", "atomic_write", "atomic_write_text"]
 
 
 class JointTrajectory:
@@ -262,34 +239,40 @@ class JointTrajectory:
             raise RetempoError(f"{path}: trajectories are saved as .npz or .csv")
 
     @classmethod
-    def load(cls, path: str | Path) -> JointTrajectory:
+    def load(cls, path: str | Path, *, max_bytes: int | None = None) -> JointTrajectory:
         """Read a trajectory written by :meth:`save` (or any CSV with a
-        ``time,JOINT...`` header). A CSV whose times are evenly spaced gets a ``rate``."""
+        ``time,JOINT...`` header). A CSV whose times are evenly spaced gets a ``rate``.
+
+        ``max_bytes`` caps the uncompressed size of the ``.npz`` arrays read
+        (default :data:`NPZ_MAX_BYTES`); every member's size and ``.npy``
+        header are checked against it, and against the data actually stored,
+        before anything is read, so a lying header or a zip bomb is a
+        :class:`RetempoError` naming the file and member, not a ``MemoryError``."""
         path = Path(path)
         suffix = path.suffix.lower()
         if suffix == ".npz":
-            return cls._load_npz(path)
+            limit = NPZ_MAX_BYTES if max_bytes is None else max_bytes
+            if isinstance(limit, bool) or not isinstance(limit, int) or limit <= 0:
+                raise RetempoError(f"max_bytes: expected a positive integer, got {max_bytes!r}")
+            return cls._load_npz(path, limit)
         if suffix == ".csv":
             return cls._load_csv(path)
         raise RetempoError(f"{path}: trajectories are read from .npz or .csv")
 
     @classmethod
-    def _load_npz(cls, path: Path) -> JointTrajectory:
+    def _load_npz(cls, path: Path, max_bytes: int) -> JointTrajectory:
         try:
-            with np.load(path, allow_pickle=False) as z:
-                missing = {"positions", "joint_names"} - set(z.files)
-                if missing:
-                    raise RetempoError(f"{path}: missing arrays {sorted(missing)}")
-                positions = z["positions"]
-                names = [str(n) for n in z["joint_names"]]
-                rate = float(z["rate"]) if "rate" in z.files else None
-                times = z["times"] if "times" in z.files else None
+            arrays = _read_npz(path, max_bytes)
         except RetempoError:
             raise
         except FileNotFoundError:
             raise RetempoError(f"{path}: file not found") from None
-        except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise RetempoError(f"{path}: not a readable .npz trajectory ({exc})") from None
+        positions = arrays["positions"]
+        names = [str(n) for n in arrays["joint_names"]]
+        rate = float(arrays["rate"].reshape(())) if "rate" in arrays else None
+        times = arrays.get("times")
         try:
             if rate is not None:
                 traj = cls(positions, names, rate=rate)
@@ -346,6 +329,83 @@ class JointTrajectory:
             return cls(positions, names, times=times)
         except RetempoError as exc:
             raise RetempoError(f"{path}: {exc}") from None
+
+
+NPZ_MAX_BYTES = 1 << 30
+"""Default cap [bytes] on the uncompressed size of the arrays that
+:meth:`JointTrajectory.load` reads from one ``.npz`` file, all members together
+(1 GiB: about 134 million joint positions). Pass ``max_bytes=`` to change it."""
+
+# Arrays read from a trajectory .npz: allowed dimensions and dtype kinds.
+_NPZ_ARRAYS: dict[str, tuple[int | None, str]] = {
+    "positions": (2, "fiu"),
+    "times": (1, "fiu"),
+    "rate": (None, "fiu"),  # one value, any shape
+    "joint_names": (1, "U"),
+}
+_KIND_NAMES = {"fiu": "numbers", "U": "strings"}
+
+
+def _npy_header(fh: IO[bytes]) -> tuple[tuple[int, ...], np.dtype, int]:
+    """Shape, dtype and data offset of the .npy file open in ``fh``."""
+    fmt = np.lib.format
+    version = fmt.read_magic(fh)
+    if version == (1, 0):
+        shape, _, dtype = fmt.read_array_header_1_0(fh)
+    elif version == (2, 0):
+        shape, _, dtype = fmt.read_array_header_2_0(fh)
+    else:
+        raise ValueError(f"unsupported .npy format version {version[0]}.{version[1]}")
+    return tuple(shape), np.dtype(dtype), fh.tell()
+
+
+def _read_npz(path: Path, max_bytes: int) -> dict[str, np.ndarray]:
+    """The trajectory arrays of ``path``, each checked before it is read."""
+    with zipfile.ZipFile(path) as zf:
+        members: dict[str, zipfile.ZipInfo] = {}
+        for info in zf.infolist():
+            key = info.filename.removesuffix(".npy")
+            if key in _NPZ_ARRAYS and not info.is_dir():
+                members.setdefault(key, info)
+        missing = {"positions", "joint_names"} - set(members)
+        if missing:
+            raise RetempoError(f"{path}: missing arrays {sorted(missing)}")
+        total = 0
+        for key, info in members.items():
+            where = f"{path}: member {info.filename!r}"
+            total += info.file_size
+            if total > max_bytes:
+                raise RetempoError(
+                    f"{where}: {info.file_size} bytes uncompressed take the arrays over"
+                    f" the limit of {max_bytes} bytes (JointTrajectory.load max_bytes=)"
+                )
+            try:
+                with zf.open(info) as fh:
+                    shape, dtype, offset = _npy_header(fh)
+            except (ValueError, EOFError) as exc:
+                raise RetempoError(f"{where}: not a readable .npy array ({exc})") from None
+            ndim, kinds = _NPZ_ARRAYS[key]
+            if dtype.hasobject or dtype.kind not in kinds or dtype.fields is not None:
+                raise RetempoError(f"{where}: expected {_KIND_NAMES[kinds]}, got dtype {dtype}")
+            if ndim is not None and len(shape) != ndim:
+                raise RetempoError(f"{where}: expected a {ndim}-D array, got shape {shape}")
+            if ndim is None and math.prod(shape) != 1:
+                raise RetempoError(f"{where}: expected a single value, got shape {shape}")
+            claimed = math.prod(shape) * dtype.itemsize
+            stored = info.file_size - offset
+            if claimed > stored:
+                raise RetempoError(
+                    f"{where}: header claims shape {shape} of {dtype} ({claimed} bytes)"
+                    f" but the member holds {max(stored, 0)} bytes of data"
+                )
+        arrays: dict[str, np.ndarray] = {}
+        for key, info in members.items():
+            try:
+                with zf.open(info) as fh:
+                    arrays[key] = np.lib.format.read_array(fh, allow_pickle=False)
+            except (ValueError, EOFError, zipfile.BadZipFile) as exc:
+                raise RetempoError(f"{path}: member {info.filename!r}: {exc}") from None
+        return arrays
 
 
 def _regular_rate(times: FloatArray) -> float | None:
