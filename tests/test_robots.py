@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import builtins
+import io
 import math
+import os
+import struct
 import warnings
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -178,8 +182,19 @@ def test_load_robot_errors(tmp_path):
         load_robot(tmp_path / "robot.sdf")
     bad = tmp_path / "bad.xml"
     bad.write_text("<mujoco><worldbody><body><joint type='hinge'/></worldbody></mujoco>")
-    with pytest.raises(RetempoError, match=r"bad\.xml: MuJoCo cannot load this MJCF"):
+    with pytest.raises(RetempoError, match=r"bad\.xml:1:\d+: malformed XML \(mismatched tag\)"):
         load_robot(bad)
+    bad.write_text(
+        "<mujoco>\n<worldbody>\n<body>\n<joint type='hinge' axis='0 0 0'/>\n"
+        "</body>\n</worldbody>\n</mujoco>"
+    )
+    with pytest.raises(
+        RetempoError, match=r"bad\.xml:4: MuJoCo cannot load this MJCF: axis too small"
+    ):
+        load_robot(bad)
+    with pytest.raises(RetempoError, match=r"arm\.xml: bad options \['colour'\]"):
+        (tmp_path / "arm.xml").write_text(ARM_MJCF)
+        load_robot(tmp_path / "arm.xml", colour="red")
     with pytest.raises(RetempoError, match="expected a robot name or a path"):
         load_robot(42)
 
@@ -318,7 +333,7 @@ def test_urdf_fixed_base_and_options(tmp_path):
         ),
         (
             lambda s: s.replace('upper="0.75"', 'upper="abc"'),
-            "joint 'shoulder': upper='abc' is not a number",
+            "joint 'shoulder': <limit> upper='abc' is not a number",
         ),
         (lambda s: s.replace('<mimic joint="grip"', '<mimic joint="nope"'), "mimics 'nope'"),
         (lambda s: s.replace("</robot>", "<robot>"), r"toy\.urdf:\d+:\d+: malformed XML"),
@@ -343,6 +358,279 @@ def test_default_velocity_is_opt_in_with_a_warning(tmp_path):
         robot = load_robot(path, default_velocity=1.75)
     assert any("without a velocity limit (shoulder)" in str(w.message) for w in caught)
     assert robot.limits.velocity[0] == 1.75
+
+
+def line_of(text: str, needle: str) -> int:
+    """1-based line of the first ``needle`` in ``text``."""
+    return text[: text.index(needle)].count("\n") + 1
+
+
+def tetra_stl() -> bytes:
+    """A binary STL tetrahedron (MuJoCo reads binary STL)."""
+    v = [(0, 0, 0), (0.05, 0, 0), (0, 0.05, 0), (0, 0, 0.05)]
+    faces = [(v[0], v[2], v[1]), (v[0], v[1], v[3]), (v[0], v[3], v[2]), (v[1], v[2], v[3])]
+    body = b"".join(struct.pack("<12fH", 0, 0, 0, *a, *b, *c, 0) for a, b, c in faces)
+    return b"\0" * 80 + struct.pack("<I", len(faces)) + body
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "at", "message"),
+    [
+        ('<mass value="1"/>', '<mass value="heavy"/>', "heavy",
+         "link 'arm': <mass> value='heavy' is not a number"),
+        ('<inertia ixx="1e-3"', '<inertia ixx="nan"', "nan",
+         "link 'wheel': <inertia> ixx='nan' is not finite"),
+        ('<mass value="0.5"/>', '<mass value="-0.5"/>', "-0.5",
+         "link 'wheel': <mass> value='-0.5' must be >= 0"),
+        ('<inertia ixx="0.01"', '<inertia ixx="-0.01"', "-0.01",
+         "link 'arm': <inertia> ixx='-0.01' is negative"),
+        ('izz="0.1" ixy="0"', 'izz="0.1" ixy="5"', 'ixy="5"',
+         "link 'base': <inertia> is not positive definite"),
+        ('<inertial><mass value="0.05"/>', "<inertial>", "<inertial>\n",
+         "link 'finger_a': <inertial> has no <mass>"),
+        ('<origin xyz="0 0 -0.2"/>', '<origin xyz="0 0"/>', 'xyz="0 0"',
+         "joint 'spin': <origin> xyz='0 0' needs 3 numbers"),
+        ('<origin xyz="0 0 0.5"/>', '<origin xyz="0 0 1e400"/>', "1e400",
+         "joint 'shoulder': <origin> xyz='0 0 1e400' is out of range"),
+        ('<box size="0.05 0.05 0.2"/>', '<box size="0.05 -0.05 0.2"/>', "-0.05",
+         "link 'arm': <box> size='0.05 -0.05 0.2' must be > 0"),
+        ('<geometry><box size', "<geometry><boxx size", "boxx",
+         "link 'arm': <geometry> has no box, cylinder, sphere, capsule, mesh"),
+        ('lower="-1.25" upper="0.75"', 'lower="0.75" upper="-1.25"', 'lower="0.75"',
+         "joint 'shoulder': lower limit 0.75 > upper limit -1.25"),
+        ('<limit velocity="6.5"', '<limit velocity="-6.5"', "-6.5",
+         "joint 'spin': <limit> velocity='-6.5' must be >= 0"),
+        ('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>', 'xyz="0 0 0"',
+         "joint 'spin': <axis> xyz='0 0 0' is zero"),
+        ('type="continuous"', "", '<joint name="spin"', "joint 'spin' has no type"),
+        ('<parent link="arm"/>', '<parent link="forearm"/>', "forearm",
+         "joint 'spin': parent link 'forearm' is not defined"),
+        ('<child link="finger_b"/>', '<child link="finger_a"/>', '<joint name="grip_mirror"',
+         "joint 'grip_mirror': link 'finger_a' already has a parent joint"),
+        ('<parent link="base"/><child link="arm"/>', '<parent link="finger_a"/><child link="arm"/>',
+         '<joint name="shoulder"', "link 'arm' is not connected to root"),
+        ('<mimic joint="grip"', '<mimic joint="nope"', '<joint name="grip_mirror"',
+         "joint 'grip_mirror' mimics 'nope'"),
+        ('velocity="2.0"', "", '<joint name="shoulder"',
+         "joint 'shoulder' has no positive finite velocity limit"),
+        ('<joint name="spin" type="continuous">', '<joint name="spin" type="floating">',
+         '<joint name="spin"', "joint 'spin' is floating"),
+        ('<joint name="spin"', '<joint name="root"', '<joint name="root"',
+         "<joint> name 'root' is the name retempo gives its free joint"),
+        ('<link name="sensor"/>', '<link name="sensor">\n<collision name="floor"><geometry>'
+         '<sphere radius="0.1"/></geometry></collision></link>', '<collision name="floor"',
+         "<collision> name 'floor' is the name retempo gives its floor plane"),
+        ("<robot", '<!DOCTYPE robot [<!ENTITY big "big">]>\n<robot', "<!ENTITY",
+         "XML entity declarations are not allowed"),
+    ],
+)  # fmt: skip
+@pytest.mark.filterwarnings("ignore::retempo.robots.RobotWarning")
+def test_urdf_errors_name_the_users_line(tmp_path, old, new, at, message):
+    text = TOY_URDF.replace(old, new, 1)
+    assert text != TOY_URDF
+    path = tmp_path / "toy.urdf"
+    path.write_text(text)
+    with pytest.raises(RetempoError) as info:
+        load_robot(path)
+    assert str(info.value).startswith(f"{path}:{line_of(text, at)}: {message}"), str(info.value)
+
+
+@pytest.mark.filterwarnings("ignore::retempo.robots.RobotWarning")
+def test_mujoco_compile_errors_name_the_users_line(tmp_path):
+    # Passes retempo's checks (not zero) but MuJoCo refuses it.
+    text = TOY_URDF.replace('<axis xyz="0 1 0"/>', '<axis xyz="0 0 1e-20"/>')
+    path = tmp_path / "toy.urdf"
+    path.write_text(text)
+    with pytest.raises(RetempoError) as info:
+        load_robot(path)
+    line = line_of(text, '<joint name="shoulder"')
+    assert str(info.value).startswith(
+        f"{path}:{line}: MuJoCo cannot compile this URDF: axis too small in joint"
+        f" (Element name 'shoulder', id 1, line {line})"
+    ), str(info.value)
+
+
+def test_mujoco_mesh_errors_name_the_users_file_line_and_mesh(tmp_path):
+    (tmp_path / "broken.stl").write_bytes(b"not an STL file" * 10)
+    text = TOY_URDF.replace("package://toy/meshes/base.dae", "broken.stl")
+    path = tmp_path / "toy.urdf"
+    path.write_text(text)
+    with pytest.raises(RetempoError) as info:
+        load_robot(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}:{line_of(text, 'broken.stl')}: MuJoCo cannot compile"), (
+        message
+    )
+    assert "broken.stl" in message and "retempo_mesh" not in message
+
+
+@pytest.mark.filterwarnings("ignore::retempo.robots.RobotWarning")
+def test_mujoco_parse_errors_are_mapped_from_the_rewritten_xml(tmp_path, monkeypatch):
+    # MuJoCo's XML reader quotes lines of the XML retempo writes; the error names the
+    # user's line instead. Nothing the checks let through reaches that reader broken,
+    # so break the rewritten XML on purpose.
+    prepare = retempo_urdf._prepare
+
+    def broken(*args):
+        prep = prepare(*args)
+        assert 'size="0.05 0.05 0.2"' in prep.xml
+        prep.xml = prep.xml.replace('size="0.05 0.05 0.2"', 'size="0.05 0.05"')
+        return prep
+
+    monkeypatch.setattr(retempo_urdf, "_prepare", broken)
+    path = tmp_path / "toy.urdf"
+    path.write_text(TOY_URDF)
+    with pytest.raises(RetempoError) as info:
+        load_robot(path)
+    line = line_of(TOY_URDF, '<box size="0.05 0.05 0.2"/>')
+    assert str(info.value) == (
+        f"{path}:{line}: MuJoCo cannot parse this URDF: attribute 'size' does not have"
+        f" enough data (Element 'box', line {line})"
+    )
+
+
+@pytest.fixture
+def robot_dir(tmp_path):
+    """tmp/robot/ with meshes/arm.stl; tmp/secret.stl outside it."""
+    folder = tmp_path / "robot"
+    (folder / "meshes").mkdir(parents=True)
+    (folder / "meshes" / "arm.stl").write_bytes(tetra_stl())
+    (tmp_path / "secret.stl").write_bytes(tetra_stl())
+    return folder
+
+
+def _unsafe(case: str, root: Path) -> tuple[str, str]:
+    """(mesh filename for the URDF in ``root``, the file it must never open)."""
+    secret = str(root.parent / "secret.stl")
+    if case == "fifo":
+        os.mkfifo(root / "meshes" / "pipe.stl")
+        return "meshes/pipe.stl", str(root / "meshes" / "pipe.stl")
+    if case == "symlink_out":
+        (root / "meshes" / "link.stl").symlink_to(secret)
+        return "meshes/link.stl", secret
+    if case == "symlink_dev":
+        (root / "meshes" / "zero.stl").symlink_to("/dev/zero")
+        return "meshes/zero.stl", "/dev/zero"
+    return {
+        "absolute": ("/etc/passwd", "/etc/passwd"),
+        "absolute_outside": (secret, secret),
+        "traversal": ("../secret.stl", secret),
+        "deep_traversal": ("meshes/../../secret.stl", secret),
+        "file_uri": (f"file://{root}/meshes/arm.stl", str(root / "meshes" / "arm.stl")),
+        "proc": ("/proc/self/environ", "/proc/self/environ"),
+        "dev": ("/dev/zero", "/dev/zero"),
+        "directory": ("meshes", str(root / "meshes")),
+        "package_traversal": ("package://robot/../secret.stl", secret),
+        "unknown_package_traversal": ("package://nowhere/../../secret.stl", secret),
+    }[case]
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        "absolute", "absolute_outside", "traversal", "deep_traversal", "file_uri", "proc",
+        "dev", "directory", "fifo", "symlink_out", "symlink_dev", "package_traversal",
+        "unknown_package_traversal",
+    ],
+)  # fmt: skip
+@pytest.mark.filterwarnings("ignore::retempo.robots.RobotWarning")
+def test_unsafe_mesh_paths_are_refused_and_never_opened(robot_dir, monkeypatch, case):
+    filename, target = _unsafe(case, robot_dir)
+    text = TOY_URDF.replace("package://toy/meshes/base.dae", filename)
+    path = robot_dir / "toy.urdf"
+    path.write_text(text)
+    opened: list[str] = []
+    real_open, real_os_open = builtins.open, os.open
+
+    def spy_open(file, *args, **kwargs):
+        if isinstance(file, (str, bytes, os.PathLike)):
+            opened.append(os.fsdecode(file))
+        return real_open(file, *args, **kwargs)
+
+    def spy_os_open(file, *args, **kwargs):
+        opened.append(os.fsdecode(file))
+        return real_os_open(file, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", spy_open)
+    monkeypatch.setattr(io, "open", spy_open)
+    monkeypatch.setattr(os, "open", spy_os_open)
+    with pytest.raises(RetempoError) as info:
+        load_robot(path)
+    message = str(info.value)
+    assert message.startswith(
+        f"{path}:{line_of(text, filename)}: link 'base': <mesh> filename={filename!r} refused: "
+    ), message
+    assert str(path) in opened  # the spies work
+    never = {target, os.path.realpath(target)}
+    assert not [f for f in opened if f in never or os.path.realpath(f) in never]
+
+
+def test_meshes_inside_the_robot_folder_or_its_packages_are_used(robot_dir, tmp_path):
+    (robot_dir / "meshes" / "alias.stl").symlink_to("arm.stl")
+    share = tmp_path / "share"
+    (share / "toy" / "meshes").mkdir(parents=True)
+    (share / "toy" / "meshes" / "base.stl").write_bytes(tetra_stl())
+    path = robot_dir / "toy.urdf"
+    cases = [
+        ("meshes/arm.stl", {}),
+        ("./meshes/../meshes/alias.stl", {}),
+        (str(robot_dir / "meshes" / "arm.stl"), {}),
+        ("package://toy/meshes/base.stl", {"package_path": [share]}),
+        ("package://toy/meshes/base.stl", {"package_dirs": {"toy": share / "toy"}}),
+    ]
+    for filename, options in cases:
+        path.write_text(TOY_URDF.replace("package://toy/meshes/base.dae", filename))
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RobotWarning)  # nothing replaced by a box
+            robot = load_robot(path, **options)
+        assert robot.model().nmesh == 1, filename
+        assert robot.metadata["replaced_meshes"] == [], filename
+    # Missing (but safe) meshes still become boxes, with a warning.
+    path.write_text(TOY_URDF.replace("package://toy/meshes/base.dae", "meshes/gone.stl"))
+    with pytest.warns(RobotWarning, match=r"1 collision mesh.*meshes/gone\.stl.*replaced by boxes"):
+        robot = load_robot(path)
+    assert robot.metadata["replaced_meshes"] == ["meshes/gone.stl"]
+
+
+def test_ros_package_layout_may_name_sibling_folders(robot_dir):
+    # pkg/urdf/robot.urdf naming ../meshes/arm.stl: allowed inside a ROS package only.
+    (robot_dir / "urdf").mkdir()
+    path = robot_dir / "urdf" / "toy.urdf"
+    path.write_text(TOY_URDF.replace("package://toy/meshes/base.dae", "../meshes/arm.stl"))
+    with pytest.raises(RetempoError, match="refused: it resolves to .*, outside"):
+        load_robot(path)
+    (robot_dir / "package.xml").write_text("<package><name>robot</name></package>")
+    robot = load_robot(path)
+    assert robot.model().nmesh == 1
+
+
+@pytest.mark.parametrize(
+    ("asset", "message"),
+    [
+        ('<mesh file="../secret.stl"/>', r"<mesh> file='\.\./secret\.stl' refused: it resolves"),
+        ('<mesh file="/dev/zero"/>', r"<mesh> file='/dev/zero' refused"),
+        ('<texture name="t" type="2d" file="/etc/passwd"/>', r"<texture> file='/etc/passwd'"),
+        (
+            '<hfield name="h" file="pipe.png"/>',
+            r"<hfield> file='pipe\.png' refused: .*pipe\.png is not a regular file",
+        ),
+    ],
+)
+def test_mjcf_files_outside_the_model_folder_are_refused(robot_dir, asset, message):
+    os.mkfifo(robot_dir / "pipe.png")
+    path = robot_dir / "arm.xml"
+    path.write_text(ARM_MJCF.replace("<custom>", f"<asset>\n{asset}\n</asset>\n<custom>"))
+    with pytest.raises(
+        RetempoError, match=rf"arm\.xml:{line_of(path.read_text(), asset)}: {message}"
+    ):
+        load_robot(path)
+    (robot_dir / "inc.xml").write_text(f"<mujoco><asset>{asset}</asset></mujoco>")
+    path.write_text(ARM_MJCF.replace("<custom>", '<include file="inc.xml"/>\n<custom>'))
+    with pytest.raises(RetempoError, match=rf"inc\.xml:1: {message}"):
+        load_robot(path)
+    path.write_text(ARM_MJCF.replace('<compiler angle="radian"/>', '<compiler meshdir="/dev"/>'))
+    with pytest.raises(RetempoError, match=r"<compiler> meshdir='/dev' refused"):
+        load_robot(path)
 
 
 @pytest.fixture(scope="module")

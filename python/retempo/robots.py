@@ -11,11 +11,14 @@ other names with ``from retempo.robots import ...``.
 
 from __future__ import annotations
 
+import inspect
 import math
 import os
 import re
+import stat
 import threading
 import warnings
+import xml.parsers.expat
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
@@ -412,13 +415,155 @@ def guess_segments(model: Any, joint_names: Sequence[str]) -> dict[str, tuple[st
     return segs
 
 
+# ---------------------------------------------------------------------------------------------
+# Files named by robot files. A robot file is untrusted input: the files it names (meshes,
+# textures, includes) are read only from inside its own folder (or package), never from
+# /proc, /sys or /dev, and never when they are not regular files.
+
+_SYSTEM_DIRS = ("/proc", "/sys", "/dev")
+_URI = re.compile(r"[A-Za-z][A-Za-z0-9+.-]+:")
+
+
+class _UnsafePath(Exception):
+    """A robot file names a file it may not read (the reason is the message)."""
+
+
+def _within(path: str, root: str) -> bool:
+    return path == root or path.startswith(root.rstrip(os.sep) + os.sep)
+
+
+def _confined_file(reference: str, base: str | Path, root: str | Path) -> Path | None:
+    """The regular file that ``reference`` (relative to ``base``) names, if it stays in ``root``.
+
+    ``None`` if there is no such file. Raises :class:`_UnsafePath` if the reference
+    leaves ``root`` (absolute path, ``..``), resolves through a symbolic link to a file
+    outside it, lies under /proc, /sys or /dev, or is not a regular file (FIFO, device,
+    socket, directory). Nothing is opened: only ``stat`` is called.
+    """
+    if "\x00" in reference:
+        raise _UnsafePath("the path contains a NUL byte")
+    root = os.path.realpath(root)
+    candidate = os.path.normpath(os.path.join(os.path.realpath(base), reference))
+    if not _within(candidate, root):
+        raise _UnsafePath(f"it resolves to {candidate}, outside {root}")
+    real = os.path.realpath(candidate)
+    for system in _SYSTEM_DIRS:
+        if _within(candidate, system) or _within(real, system):
+            raise _UnsafePath(f"it resolves to {real}, under {system}")
+    if not _within(real, root):
+        raise _UnsafePath(f"{candidate} is a symbolic link to {real}, outside {root}")
+    try:
+        info = os.stat(real)
+    except OSError:
+        return None
+    if not stat.S_ISREG(info.st_mode):
+        raise _UnsafePath(f"{real} is not a regular file")
+    return Path(real)
+
+
+def _read_confined(path: Path) -> bytes:
+    """Bytes of a file :func:`_confined_file` returned, refusing a symbolic link or
+    special file swapped in since (no link is followed, no FIFO waited on)."""
+    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+    fd = os.open(path, flags | getattr(os, "O_CLOEXEC", 0))
+    with os.fdopen(fd, "rb") as f:
+        if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+            raise _UnsafePath(f"{path} is not a regular file")
+        return f.read()
+
+
+def _xml_elements(path: Path, data: bytes) -> list[tuple[str, dict[str, str], int]]:
+    """(tag, attributes, line) of every element of an XML file, in document order."""
+    parser = xml.parsers.expat.ParserCreate()
+    found: list[tuple[str, dict[str, str], int]] = []
+
+    def start(tag: str, attrs: dict[str, str]) -> None:
+        found.append((tag, attrs, parser.CurrentLineNumber))
+
+    def entity(*_: Any) -> None:
+        raise RetempoError(
+            f"{path}:{parser.CurrentLineNumber}: XML entity declarations are not allowed"
+        )
+
+    parser.StartElementHandler = start
+    parser.EntityDeclHandler = entity
+    try:
+        parser.Parse(data, True)
+    except xml.parsers.expat.ExpatError as exc:
+        raise RetempoError(
+            f"{path}:{exc.lineno}:{exc.offset + 1}: malformed XML"
+            f" ({xml.parsers.expat.ErrorString(exc.code)})"
+        ) from None
+    return found
+
+
+def _check_mjcf_files(path: Path, model_dir: Path, root: Path, depth: int = 0) -> None:
+    """Refuse MJCF files (``path`` and its includes) that name files outside ``root``."""
+    try:
+        elements = _xml_elements(path, _read_confined(Path(os.path.realpath(path))))
+    except (OSError, _UnsafePath) as exc:
+        raise RetempoError(
+            f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})"
+        ) from None
+    dirs = {"meshdir": "", "texturedir": "", "assetdir": ""}
+    for tag, attrs, line in elements:
+        if tag != "compiler":
+            continue
+        for key in dirs:
+            if key in attrs:
+                try:
+                    if _URI.match(attrs[key]):
+                        raise _UnsafePath("resource URIs are not allowed")
+                    _confined_file(attrs[key], model_dir, root)
+                except _UnsafePath as exc:
+                    raise RetempoError(
+                        f"{path}:{line}: <compiler> {key}={attrs[key]!r} refused: {exc}"
+                    ) from None
+                dirs[key] = attrs[key]
+    for tag, attrs, line in elements:
+        for key, value in attrs.items():
+            if not key.startswith("file") or tag == "compiler":
+                continue
+            sub = dirs["meshdir"] if tag in ("mesh", "skin") else ""
+            if tag in ("texture", "hfield"):
+                sub = dirs["texturedir"]
+            base = model_dir / (sub or dirs["assetdir"]) if tag != "include" else model_dir
+            try:
+                if _URI.match(value):
+                    raise _UnsafePath("resource URIs are not allowed")
+                found = _confined_file(value, base, root)
+            except _UnsafePath as exc:
+                raise RetempoError(
+                    f"{path}:{line}: <{tag}> {key}={value!r} refused: {exc}"
+                ) from None
+            if tag == "include" and found is not None:
+                if depth >= 16:
+                    raise RetempoError(f"{path}:{line}: <include> nested too deeply")
+                _check_mjcf_files(found, model_dir, root, depth + 1)
+
+
+def _mujoco_message(exc: Exception) -> tuple[str, int | None]:
+    """MuJoCo's error without its ``Error:`` prefix, and the line it names."""
+    text = str(exc).strip()
+    found = re.search(r"\bline (\d+)", text)
+    lines = [t.strip() for t in text.splitlines() if t.strip()]
+    first = lines[0] if lines else type(exc).__name__
+    first = re.sub(r"^(XML )?Error:\s*", "", first)
+    where = " ".join(lines[1:])
+    return (f"{first} ({where})" if where else first), (int(found.group(1)) if found else None)
+
+
 def _compile_mjcf(mujoco: Any, path: Path) -> Any:
     if not path.is_file():
         raise RetempoError(f"{path}: MJCF file not found")
+    model_dir = path.resolve().parent
+    _check_mjcf_files(path, model_dir, model_dir)
     try:
         return mujoco.MjModel.from_xml_path(os.fspath(path))
     except Exception as exc:
-        raise RetempoError(f"{path}: MuJoCo cannot load this MJCF: {exc}") from None
+        message, line = _mujoco_message(exc)
+        at = f"{path}:{line}" if line else f"{path}"
+        raise RetempoError(f"{at}: MuJoCo cannot load this MJCF: {message}") from None
 
 
 def _numeric(mujoco: Any, model: Any, name: str) -> float | None:
@@ -454,6 +599,13 @@ def load_mjcf(
     ``1 / timestep``; ``rest_pose`` to the keyframe named ``home`` or else 0
     clipped into the limits; ``upper_body`` and ``segments`` are guessed from
     names (:func:`guess_upper_body`, :func:`guess_segments`) unless given.
+
+    The file is untrusted input: the files it names (``<mesh file>``, ``<texture file>``,
+    ``<hfield file>``, ``<include file>``, ``<compiler meshdir>``, ...) must be regular
+    files inside its folder, not under /proc, /sys or /dev, and not reached through a
+    symbolic link to outside; otherwise a :class:`RetempoError` naming the file, line and
+    attribute is raised before MuJoCo opens anything. MuJoCo's own errors are raised as
+    :class:`RetempoError` starting with ``file:line:``.
     """
     mujoco = _import_mujoco()
     path = Path(path)
@@ -534,6 +686,14 @@ def _looks_like_path(value: str | os.PathLike[str]) -> bool:
     return value.lower().endswith((".urdf", ".xml", ".mjcf")) or os.sep in value
 
 
+def _call_loader(loader: Callable[..., Robot], path: Path, options: dict[str, Any]) -> Robot:
+    try:
+        inspect.signature(loader).bind(path, **options)
+    except TypeError as exc:
+        raise RetempoError(f"{path}: bad options {sorted(options)} ({exc})") from None
+    return loader(path, **options)
+
+
 def load_robot(name_or_path: str | os.PathLike[str] | Robot, **options: Any) -> Robot:
     """A robot by registered name (see :func:`robots`) or from a file.
 
@@ -564,9 +724,9 @@ def load_robot(name_or_path: str | os.PathLike[str] | Robot, **options: Any) -> 
                     f"{path}: loading URDF needs the retempo-urdf plugin"
                     " (pip install plugins/retempo-urdf)"
                 ) from None
-            return load_urdf(path, **options)
+            return _call_loader(load_urdf, path, options)
         if suffix in (".xml", ".mjcf"):
-            return load_mjcf(path, **options)
+            return _call_loader(load_mjcf, path, options)
         raise RetempoError(f"{path}: unknown robot file type (use .urdf or MJCF .xml)")
 
     from . import plugins
