@@ -9,9 +9,19 @@ from click.testing import CliRunner
 from retempo.cli import main
 
 
-def test_demo_decomposes_the_synthetic_dance():
-    result = CliRunner().invoke(main, ["demo", "--levels", "4", "--beats", "12"])
+def test_demo_decomposes_the_synthetic_dance(tmp_path):
+    result = CliRunner().invoke(
+        main, ["demo", "--levels", "4", "--beats", "12", "--out", str(tmp_path)]
+    )
     assert result.exit_code == 0, result.output
+    # It ends by listing every file it wrote.
+    written = [f"wrote {tmp_path / f'hrp2-{s}x.{e}'}" for s in (1.2, 1.5) for e in ("npz", "json")]
+    lines = result.stdout.splitlines()
+    listed = [ln for ln in lines if ln.startswith("wrote ")]
+    assert lines[-len(listed) :] == listed
+    assert [ln for ln in listed if not ln.endswith(".png")] == written
+    assert {p.name for p in tmp_path.iterdir()} == {ln.rsplit("/", 1)[1] for ln in listed}
+    assert "deg worst over" in result.output
     rms = [float(m) for m in re.findall(r"1/\d+ beat\s+([\d.]+) deg", result.output)]
     assert len(rms) == 4
     assert all(a > b for a, b in zip(rms, rms[1:], strict=False)), rms

@@ -92,15 +92,18 @@ def test_scale_bad_input_exits_1_with_one_line(tmp_path, dance_file):
     assert result.exit_code == 1 and "exactly one of --speed" in result.output
 
 
-def test_compare_prints_the_table(dance_file):
+def test_compare_prints_the_table(dance_file, tmp_path):
     traj, beats = dance_file
+    plot = tmp_path / "c.svg"
     result = CliRunner().invoke(
         main,
-        ["compare", str(traj), "--robot", "hrp2", "--speed", "1.5", "--source-beats", str(beats)],
+        ["compare", str(traj), "--robot", "hrp2", "--speed", "1.5", "--source-beats", str(beats)]
+        + ["--policy", "clamp", "--plot", str(plot)],
     )
     assert result.exit_code == 0, result.output
     for name in ("retempo", "naive", "clip", "pollard"):
         assert name in result.output
+    assert result.stdout.splitlines()[-1] == f"wrote {plot}" and plot.stat().st_size > 10_000
 
 
 @pytest.fixture(scope="module")
@@ -202,5 +205,6 @@ def test_perform_follows_a_beat_file(tmp_path, dance_file):
     assert result.exit_code == 0, result.output
     played = retempo.JointTrajectory.load(out)
     assert played.n_frames > 100 and report.exists()
+    assert result.stdout.splitlines()[-2:] == [f"wrote {out}", f"wrote {report}"]
     result = CliRunner().invoke(main, ["perform", str(traj), "--robot", "hrp2", "-o", str(out)])
     assert result.exit_code == 1 and "exactly one of --audio and --beats" in result.output

@@ -1,18 +1,92 @@
 """The ``retempo`` command line.
 
 Bad input exits with status 1 and a one-line message on stderr, never a
-traceback; ``--debug`` shows the traceback.
+traceback; ``--debug`` shows the traceback. Every argument is checked before
+any work is done (loading, retargeting, scaling, rendering), so bad input
+writes nothing. Steps that take longer than a second show a progress bar when
+stderr is a terminal. A run ends by listing the files it wrote, one per line.
 """
 
 from __future__ import annotations
 
+import contextlib
+import inspect as _inspect
+import io
+import math
+import os
+import re
 import sys
+from pathlib import Path
 from typing import Any
 
 import click
 import numpy as np
 
-from .errors import RetempoError
+from . import _progress
+from .errors import InfeasibleError, RetempoError
+from .scale import POLICIES
+from .scale import scale as _scale
+
+SPEED_RANGE = (0.1, 10.0)
+"""Tempo ratios (target / source) the command line accepts."""
+
+BPM_RANGE = (10.0, 600.0)
+"""Tempi [beats/min] the command line accepts."""
+
+FPS_RANGE = (1.0, 1000.0)
+"""Frame rates [Hz] of motion files the command line accepts."""
+
+RENDER_FPS_RANGE = (1.0, 120.0)
+"""Frame rates [Hz] of rendered video."""
+
+TRAJECTORY_SUFFIXES = (".npz", ".csv")
+"""What :meth:`retempo.JointTrajectory.save` writes."""
+
+REPORT_SUFFIXES = (".json",)
+MOTION_SUFFIXES = (".amc", ".bvh")
+ROBOT_FILE_SUFFIXES = (".urdf", ".xml", ".mjcf")
+
+DEFAULT_POLICY: str = _inspect.signature(_scale).parameters["policy"].default
+"""The limit policy of :func:`retempo.scale`, also the default of ``--policy``."""
+
+
+def _plot_suffixes() -> tuple[str, ...]:
+    from .plot import _FORMATS
+
+    return tuple(_FORMATS)
+
+
+def _render_suffixes() -> tuple[str, ...]:
+    from .render import _SUFFIXES
+
+    return tuple(_SUFFIXES)
+
+
+# -- messages in the command line's spelling -------------------------------------------
+
+_CLI_SPELLING: tuple[tuple[re.Pattern[str], str], ...] = (
+    # policy='clamp' (...) or 'stretch'  ->  --policy clamp (...) or --policy stretch
+    (re.compile(r"\bpolicy='(\w+)'((?: \([^)]*\))?) or '(\w+)'"), r"--policy \1\2 or --policy \3"),
+    (re.compile(r"\bpolicy=['\"]?(\w+)['\"]?"), r"--policy \1"),
+    (re.compile(r"\bskeleton=(?=[\s(),;:]|$)"), "--skeleton"),
+    (re.compile(r"\bskeleton=(?=\S)"), "--skeleton "),
+    (re.compile(r"\bspeed= and target_beats="), "--speed, --bpm and --beats"),
+    (re.compile(r"\b(fps|levels|speed)=(?=[\s(),;:]|$)"), r"--\1"),
+    (re.compile(r"^(fps|levels|speed|bpm|policy): ", re.M), r"--\1: "),
+)
+"""Python-API spellings in error messages and the flags they mean here."""
+
+
+def cli_text(message: str) -> str:
+    """``message`` (written for the Python API) with its advice in flags:
+    ``policy='clamp'`` becomes ``--policy clamp``, ``skeleton=`` ``--skeleton``."""
+    for pattern, replacement in _CLI_SPELLING:
+        message = pattern.sub(replacement, message)
+    return message
+
+
+def _fail(message: str) -> None:
+    click.echo(f"retempo: error: {message}", err=True)
 
 
 class _Group(click.Group):
@@ -37,12 +111,266 @@ class _Group(click.Group):
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
-            return super().invoke(ctx)
+            with _progress.reporting():
+                return super().invoke(ctx)
         except (RetempoError, OSError) as exc:
             if ctx.params.get("debug"):
                 raise
-            click.echo(f"retempo: error: {exc}", err=True)
+            _fail(cli_text(str(exc)))
             ctx.exit(1)
+
+
+# -- argument checks (all before any work) ----------------------------------------------
+
+
+class _Number(click.ParamType):
+    """A finite number in ``[low, high]`` (``(low, high]`` with ``low_open``)."""
+
+    name = "number"
+
+    def __init__(self, low: float, high: float, *, low_open: bool = False, unit: str = ""):
+        self.low, self.high, self.low_open, self.unit = low, high, low_open, unit
+
+    def _interval(self) -> str:
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{'(' if self.low_open else '['}{self.low:g}, {self.high:g}]{unit}"
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> float:
+        if isinstance(value, float) and math.isfinite(value) and self._inside(value):
+            return value
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(v):
+            self.fail(f"must be a finite number, got {value!r}", param, ctx)
+        if not self._inside(v):
+            self.fail(f"must be in {self._interval()}, got {value!r}", param, ctx)
+        return v
+
+    def _inside(self, v: float) -> bool:
+        above = v > self.low if self.low_open else v >= self.low
+        return above and v <= self.high
+
+
+def _either(items: Any) -> str:
+    """``a``, ``a or b``, ``a, b or c``."""
+    items = list(items)
+    return items[0] if len(items) == 1 else f"{', '.join(items[:-1])} or {items[-1]}"
+
+
+def _folder_problem(folder: Path) -> str | None:
+    """Why files cannot be written into ``folder``, or None."""
+    if not folder.exists():
+        return f"folder {str(folder)!r} does not exist"
+    if not folder.is_dir():
+        return f"{str(folder)!r} is not a folder"
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return f"folder {str(folder)!r} is not writable"
+    return None
+
+
+class _OutputFile(click.ParamType):
+    """A file to write: one of ``suffixes``, in an existing writable folder."""
+
+    name = "file"
+
+    def __init__(self, suffixes: Any, what: str) -> None:
+        self._suffixes = suffixes
+        self.what = what
+
+    @property
+    def suffixes(self) -> tuple[str, ...]:
+        s = self._suffixes() if callable(self._suffixes) else self._suffixes
+        return tuple(s)
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> str:
+        path = Path(os.fspath(value))
+        suffix = path.suffix.lower()
+        allowed = self.suffixes
+        if suffix not in allowed:
+            got = f"{suffix!r}" if suffix else "no suffix"
+            self.fail(f"{value}: {self.what} must be {_either(allowed)}, not {got}", param, ctx)
+        if path.is_dir():
+            self.fail(f"{value}: is a folder", param, ctx)
+        problem = _folder_problem(path.parent if str(path.parent) else Path("."))
+        if problem:
+            self.fail(f"{value}: {problem}", param, ctx)
+        return os.fspath(value)
+
+
+class _OutputFolder(click.ParamType):
+    """A folder to write into; created (with its parents) if missing."""
+
+    name = "folder"
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> str:
+        path = Path(os.fspath(value))
+        if path.exists() and not path.is_dir():
+            self.fail(f"{value}: is not a folder", param, ctx)
+        existing = path
+        while not existing.exists() and existing != existing.parent:
+            existing = existing.parent
+        problem = _folder_problem(existing if str(existing) else Path("."))
+        if problem:
+            self.fail(f"{value}: {problem}", param, ctx)
+        return os.fspath(value)
+
+
+class _RobotName(click.ParamType):
+    """An installed robot's name (checked in the plugin registry, nothing is
+    loaded) or a robot file (.urdf, MJCF .xml) that exists."""
+
+    name = "robot"
+
+    def __init__(self, allow_empty: bool = False) -> None:
+        self.allow_empty = allow_empty
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> str:
+        from . import plugins
+        from .robots import _looks_like_path
+
+        name = os.fspath(value)
+        if name == "" and self.allow_empty:
+            return name
+        if _looks_like_path(name):
+            path = Path(name)
+            if path.suffix.lower() not in ROBOT_FILE_SUFFIXES:
+                self.fail(
+                    f"{name}: unknown robot file type (use {', '.join(ROBOT_FILE_SUFFIXES)})",
+                    param,
+                    ctx,
+                )
+            if not path.is_file():
+                self.fail(f"{name}: robot file not found", param, ctx)
+            return name
+        try:
+            plugins.lookup("robots", name)
+        except RetempoError as exc:
+            self.fail(str(exc), param, ctx)
+        return name
+
+
+def _check_motion(path: str, skeleton: str | None, fps: float | None) -> None:
+    """The motion argument names a trajectory (.npz/.csv) or mocap (.amc with
+    --skeleton, .bvh) file and the mocap options fit it."""
+    suffix = Path(path).suffix.lower()
+    if suffix in TRAJECTORY_SUFFIXES:
+        for flag, given in (("--skeleton", skeleton), ("--fps", fps)):
+            if given is not None:
+                raise RetempoError(f"{path}: {flag} is only for motion capture (.amc, .bvh)")
+        return
+    if suffix == ".amc":
+        if skeleton is None:
+            raise RetempoError(f"{path}: an .amc motion needs --skeleton (its .asf file)")
+    elif suffix == ".bvh":
+        if skeleton is not None:
+            raise RetempoError(f"{path}: --skeleton is only for .amc files (a .bvh has its own)")
+    elif suffix == ".asf":
+        raise RetempoError(f"{path}: an .asf file is a skeleton; give the .amc with --skeleton")
+    else:
+        known = ", ".join(TRAJECTORY_SUFFIXES + MOTION_SUFFIXES)
+        raise RetempoError(f"{path}: unknown motion format {suffix!r} (expected {known})")
+    if skeleton is not None and Path(skeleton).suffix.lower() != ".asf":
+        raise RetempoError(f"--skeleton {skeleton}: expected an .asf file")
+
+
+def _check_mocap(paths: Any, skeleton: str | None, fps: float | None) -> None:
+    """Each of ``paths`` is a motion capture file (see :func:`_check_motion`)."""
+    for path in paths:
+        if Path(path).suffix.lower() in TRAJECTORY_SUFFIXES:
+            raise RetempoError(f"{path}: expected motion capture ({', '.join(MOTION_SUFFIXES)})")
+        _check_motion(path, skeleton, fps)
+
+
+def _check_outputs(**paths: str | None) -> None:
+    """No two outputs are the same file; plotting and rendering can run."""
+    given = {flag: p for flag, p in paths.items() if p is not None}
+    seen: dict[str, str] = {}
+    for flag, p in given.items():
+        key = os.path.realpath(p)
+        if key in seen:
+            raise RetempoError(f"--{seen[key]} and --{flag} both write {p}")
+        seen[key] = flag
+    if given.get("plot"):
+        from .plot import _figure_class
+
+        _figure_class()  # matplotlib is installed
+    render_path = given.get("render")
+    if render_path:
+        import importlib.util
+
+        suffix = Path(render_path).suffix.lower()
+        needs = [("mujoco", "mujoco")]
+        needs.append(
+            ("imageio_ffmpeg", "imageio-ffmpeg") if suffix == ".mp4" else ("PIL", "pillow")
+        )
+        for module, package in needs:
+            if importlib.util.find_spec(module) is None:
+                raise RetempoError(
+                    f"--render {render_path}: needs {package} (pip install 'retempo[render]')"
+                )
+
+
+def _check_renderable(robot: Any, render_path: str | None) -> None:
+    if render_path and not robot.has_model:
+        raise RetempoError(f"--render: robot {robot.name!r} has no MuJoCo model to render")
+
+
+def _beats_spec(
+    bpm: float | None, beats_file: str | None, bpm_flag: str, beats_flag: str
+) -> tuple[float | None, Any]:
+    """(bpm, parsed beat file) after checking that at most one is given."""
+    from . import beats as beat_sources
+
+    if bpm is not None and beats_file is not None:
+        raise RetempoError(f"give at most one of {bpm_flag} and {beats_flag}")
+    return bpm, None if beats_file is None else beat_sources.from_file(beats_file)
+
+
+def _check_speed_ratio(source: Any, target: Any) -> None:
+    """The target grid's mean tempo is within :data:`SPEED_RANGE` of the source's."""
+    ratio = float(target.bpm()) / float(source.bpm())
+    lo, hi = SPEED_RANGE
+    if not lo <= ratio <= hi:
+        raise RetempoError(
+            f"the target beats are {ratio:.3g} times as fast as the source's "
+            f"({float(source.bpm()):.4g} BPM); retempo plays within {lo:g}x to {hi:g}x"
+        )
+
+
+class _Written:
+    """The files a run wrote, listed at its end (also when it fails later)."""
+
+    def __init__(self) -> None:
+        self.paths: list[str] = []
+
+    def add(self, path: Any) -> None:
+        self.paths.append(os.fspath(path))
+
+    def echo(self) -> None:
+        _progress.finish()  # no bar left open on the line the list starts on
+        for p in self.paths:
+            click.echo(f"wrote {p}")
+
+
+def summary_text(report: Any) -> str:
+    """``report.summary()`` with the worst keypose error beside the median."""
+    text = report.summary()
+    err = np.asarray(report.keypose_error, dtype=float)
+    if err.size == 0:
+        return text
+    lines = text.split("\n")
+    for i, line in enumerate(lines):
+        if line.startswith("keypose error:") and not re.search(r"worst|max", line):
+            lines[i] = (
+                f"keypose error: {np.degrees(np.median(err)):.3f} deg median, "
+                f"{np.degrees(np.max(err)):.3f} deg worst over {err.size} keyposes"
+            )
+    return "\n".join(lines)
+
+
+# -- commands ---------------------------------------------------------------------------
 
 
 @click.group(cls=_Group)
@@ -52,15 +380,35 @@ def main(debug: bool) -> None:
     """Make humanoid robots dance to music at any tempo, inside their joint limits."""
 
 
+policy_option = click.option(
+    "--policy",
+    type=click.Choice(list(POLICIES)),
+    default=DEFAULT_POLICY,
+    show_default=True,
+    help="When the limits cannot be met: fail (error), clamp the keyposes into range, "
+    "or stretch the beats.",
+)
+
+
 @main.command()
-@click.option("--levels", default=5, show_default=True, help="Hierarchy levels.")
-@click.option("--joints", default=8, show_default=True, help="Joints of the synthetic dance.")
-@click.option("--beats", "n_beats", default=32, show_default=True, help="Beats to dance.")
+@click.option("--levels", default=5, show_default=True, type=click.IntRange(1, 10))
+@click.option(
+    "--joints", default=8, show_default=True, type=click.IntRange(1, 100), help="Joints to dance."
+)
+@click.option(
+    "--beats",
+    "n_beats",
+    default=32,
+    show_default=True,
+    type=click.IntRange(8, 1024),
+    help="Beats to dance.",
+)
 @click.option(
     "--robot",
     "robot_name",
     default="hrp2",
     show_default=True,
+    type=_RobotName(allow_empty=True),
     help="Robot to scale the dance for ('' to skip scaling).",
 )
 @click.option(
@@ -73,7 +421,7 @@ def main(debug: bool) -> None:
     "out_dir",
     default="out",
     show_default=True,
-    type=click.Path(file_okay=False),
+    type=_OutputFolder(),
     help="Where trajectories, reports and plots go.",
 )
 def demo(
@@ -85,6 +433,12 @@ def demo(
     from .bspline import fit_hierarchy
     from .examples import synthetic_dance
 
+    if perform:
+        import importlib.util
+
+        for module, package in (("librosa", "librosa"), ("soundfile", "soundfile")):
+            if importlib.util.find_spec(module) is None:
+                raise RetempoError(f"--perform: needs {package} (pip install 'retempo[audio]')")
     dance = synthetic_dance(n_joints=joints, n_beats=n_beats)
     u = dance.beats.to_beats(dance.times)
     click.echo(
@@ -106,18 +460,28 @@ def demo(
         )
     vel = hier(dance.keypose_beats, nu=1)
     click.echo(f"max |velocity| at keyposes: {np.abs(vel).max():.2e} rad/beat")
-    if robot_name:
-        _demo_scale(robot_name, n_beats, levels, out_dir)
-    if perform:
-        from .perform import demo_perform
+    written = _Written()
+    try:
+        if robot_name:
+            _demo_scale(robot_name, n_beats, levels, out_dir, written)
+        if perform:
+            from .perform import demo_perform
 
-        click.echo("")
-        demo_perform(out_dir)
+            click.echo("")
+            # Its summary is printed after the bar, not onto it.
+            said = io.StringIO()
+            with _progress.step("performing"), contextlib.redirect_stdout(said):
+                demo_perform(out_dir)
+            click.echo(said.getvalue(), nl=False)
+            for name in ("perform.wav", "perform.npz", "perform.json"):
+                written.add(Path(out_dir) / name)
+    finally:
+        if written.paths:
+            click.echo("")
+        written.echo()
 
 
-def _demo_scale(robot_name: str, n_beats: int, levels: int, out_dir: str) -> None:
-    from pathlib import Path
-
+def _demo_scale(robot_name: str, n_beats: int, levels: int, out_dir: str, written: _Written):
     from .compare import compare
     from .examples import robot_dance
     from .robots import load_robot
@@ -132,26 +496,30 @@ def _demo_scale(robot_name: str, n_beats: int, levels: int, out_dir: str) -> Non
         f"{robot.default_limit_policy!r} policy, output at {robot.control_rate:g} Hz"
     )
     for speed in (1.2, 1.5):
-        result = scale(
-            traj, dance.beats, speed=speed, robot=robot, levels=levels, keyposes=dance.keypose_beats
-        )
+        with _progress.step(f"scaling {speed:g}x"):
+            result = scale(
+                traj,
+                dance.beats,
+                speed=speed,
+                robot=robot,
+                levels=levels,
+                keyposes=dance.keypose_beats,
+            )
         stem = str(out / f"{robot.name}-{speed:g}x")
         result.trajectory.save(stem + ".npz")
+        written.add(stem + ".npz")
         result.report.save(stem + ".json")
+        written.add(stem + ".json")
         click.echo(f"\n{speed:g}x faster -> {stem}.npz, {stem}.json")
-        click.echo("  " + result.report.summary().replace("\n", "\n  "))
-        table = compare(traj, dance.beats, speed=speed, robot=robot, keyposes=dance.keypose_beats)
+        click.echo("  " + summary_text(result.report).replace("\n", "\n  "))
+        with _progress.step(f"comparing {speed:g}x"):
+            table = compare(
+                traj, dance.beats, speed=speed, robot=robot, keyposes=dance.keypose_beats
+            )
         click.echo("  " + table.format().replace("\n", "\n  "))
         try:
-            from .plot import fig8
-
-            fig8(
-                [table.trajectories[k] for k in ("naive", "retempo", "pollard")],
-                ["original (time-scaled)", "retempo", "Pollard et al."],
-                table.most_limited_joint,
-                limits=robot.limits.subset(table.joints),
-                path=stem + ".png",
-            )
+            _fig8_against_baselines(table, robot, stem + ".png")
+            written.add(stem + ".png")
             click.echo(f"  plot: {stem}.png")
         except RetempoError as exc:  # matplotlib is optional
             click.echo(f"  no plot: {exc}")
@@ -180,15 +548,21 @@ def _load(path: str, skeleton: str | None, fps: float | None = None) -> Any:
 skeleton_option = click.option(
     "--skeleton", type=click.Path(exists=True, dir_okay=False), help="The .asf of an .amc motion."
 )
-fps_option = click.option("--fps", type=float, help="Frame rate [Hz] (AMC files do not store it).")
+fps_option = click.option(
+    "--fps",
+    type=_Number(*FPS_RANGE, unit="Hz"),
+    help="Frame rate [Hz] (AMC files do not store it).",
+)
+motion_argument = click.argument("motion", type=click.Path(exists=True, dir_okay=False))
 
 
 @main.command()
-@click.argument("motion", type=click.Path(exists=True, dir_okay=False))
+@motion_argument
 @skeleton_option
 @fps_option
 def inspect(motion: str, skeleton: str | None, fps: float | None) -> None:
     """Summarise a motion capture file."""
+    _check_mocap([motion], skeleton, fps)
     m = _load(motion, skeleton, fps)
     click.echo(f"{motion}")
     click.echo(f"  fps:       {m.fps:g}")
@@ -200,13 +574,18 @@ def inspect(motion: str, skeleton: str | None, fps: float | None) -> None:
     click.echo(f"  extent:    {height:.3f} m (largest side of the first frame's bounding box)")
 
 
+plot_type = _OutputFile(_plot_suffixes, "a plot")
+
+
 @main.command()
 @click.argument("motions", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
 @skeleton_option
 @fps_option
 @click.option("--method", help="Detector (see `retempo keyposes --list`); default by input.")
-@click.option("--bpm", type=float, help="Fixed tempo of the takes [beats/min]; else estimated.")
-@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="Draw Fig. 4 here.")
+@click.option(
+    "--bpm", type=_Number(*BPM_RANGE), help="Fixed tempo of the takes [beats/min]; else estimated."
+)
+@click.option("--plot", "plot_path", type=plot_type, help="Draw Fig. 4 here.")
 def keyposes(
     motions: tuple[str, ...],
     skeleton: str | None,
@@ -218,22 +597,31 @@ def keyposes(
     """Detect keyposes (stop poses) in one take, or common ones across takes."""
     from . import beats as beat_sources
     from . import keyposes as kp
+    from . import plugins
 
     if plot_path and len(motions) < 2:
         raise RetempoError("--plot draws Fig. 4 (variance across takes): give two or more takes")
-    loaded = [_load(p, skeleton, fps) for p in motions]
+    _check_mocap(motions, skeleton, fps)
+    if method is not None:
+        plugins.lookup("keypose_detectors", method)
+    _check_outputs(plot=plot_path)
+    loaded = []
+    with _progress.step("loading"):
+        for p in motions:
+            loaded.append(_load(p, skeleton, fps))
     grids = [
         beat_sources.from_bpm(bpm, start=m.frame_times[0], duration=m.duration)
         if bpm
         else beat_sources.from_motion(m)
         for m in loaded
     ]
-    if len(loaded) == 1 and method != "variance-minima":
-        data: Any = loaded[0]
-        found = kp.detect(data, method=method or "speed-minima", beats=grids[0])
-    else:
-        data = [(m.log_angles(), m.frame_times, g) for m, g in zip(loaded, grids, strict=True)]
-        found = kp.detect(data, method=method or "variance-minima", beats=grids[0])
+    with _progress.step("detecting keyposes"):
+        if len(loaded) == 1 and method != "variance-minima":
+            data: Any = loaded[0]
+            found = kp.detect(data, method=method or "speed-minima", beats=grids[0])
+        else:
+            data = [(m.log_angles(), m.frame_times, g) for m, g in zip(loaded, grids, strict=True)]
+            found = kp.detect(data, method=method or "variance-minima", beats=grids[0])
     click.echo(f"{len(found.times)} keyposes ({found.method}) in {motions[0]}:")
     for i, t in enumerate(found.times):
         beat = "" if found.beats is None else f"  beat {found.beats[i]:8.3f}"
@@ -241,7 +629,8 @@ def keyposes(
     if plot_path:
         from .plot import fig4
 
-        fig4(data, keyposes=found, path=plot_path)
+        with _progress.step("plotting"):
+            fig4(data, keyposes=found, path=plot_path)
         click.echo(f"wrote {plot_path}")
 
 
@@ -262,13 +651,25 @@ def robots_cmd() -> None:
         )
 
 
+trajectory_type = _OutputFile(TRAJECTORY_SUFFIXES, "the trajectory")
+report_type = _OutputFile(REPORT_SUFFIXES, "the report")
+render_type = _OutputFile(_render_suffixes, "the rendering")
+robot_option = click.option(
+    "--robot",
+    "robot_name",
+    required=True,
+    type=_RobotName(),
+    help="Robot name (see `retempo robots`) or URDF/MJCF path.",
+)
+
+
 @main.command("render")
 @click.argument("trajectory", type=click.Path(exists=True, dir_okay=False))
-@click.option("--robot", "robot_name", required=True, help="Robot name or URDF/MJCF path.")
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
-@click.option("--fps", default=30.0, show_default=True)
-@click.option("--width", default=640, show_default=True)
-@click.option("--height", default=480, show_default=True)
+@robot_option
+@click.option("-o", "--output", required=True, type=render_type, help="Video, GIF or PNG sheet.")
+@click.option("--fps", default=30.0, show_default=True, type=_Number(*RENDER_FPS_RANGE))
+@click.option("--width", default=640, show_default=True, type=click.IntRange(16, 8192))
+@click.option("--height", default=480, show_default=True, type=click.IntRange(16, 8192))
 def render_cmd(
     trajectory: str, robot_name: str, output: str, fps: float, width: int, height: int
 ) -> None:
@@ -277,99 +678,97 @@ def render_cmd(
     from .robots import load_robot
     from .trajectory import JointTrajectory
 
-    render(
-        JointTrajectory.load(trajectory),
-        load_robot(robot_name),
-        output,
-        fps=fps,
-        width=width,
-        height=height,
-    )
+    if Path(trajectory).suffix.lower() not in TRAJECTORY_SUFFIXES:
+        raise RetempoError(
+            f"{trajectory}: expected a trajectory ({', '.join(TRAJECTORY_SUFFIXES)})"
+        )
+    _check_outputs(render=output)
+    robot = load_robot(robot_name)
+    _check_renderable(robot, output)
+    traj = JointTrajectory.load(trajectory)
+    render(traj, robot, output, fps=fps, width=width, height=height)
     click.echo(f"wrote {output}")
-
-
-class _Progress:
-    """A stage progress bar on stderr that shows up only once a run has taken
-    more than a second, so quick runs stay quiet."""
-
-    def __init__(self, stages: int) -> None:
-        import time
-
-        self._clock = time.monotonic
-        self._start = self._clock()
-        self._stages = stages
-        self._done = 0
-        self._shown = False
-
-    def step(self, label: str) -> None:
-        self._done += 1
-        if self._clock() - self._start > 1.0 or self._shown:
-            self._shown = True
-            width = 24
-            filled = int(width * min(self._done, self._stages) / self._stages)
-            bar = "#" * filled + "-" * (width - filled)
-            click.echo(f"\r[{bar}] {label:<28}", nl=False, err=True)
-
-    def close(self) -> None:
-        if self._shown:
-            click.echo("", err=True)
 
 
 def _source_trajectory(path: str, skeleton: str | None, fps: float | None, robot: Any) -> Any:
     """A joint trajectory from a trajectory file, or retargeted from mocap."""
-    from pathlib import Path
-
     from .trajectory import JointTrajectory
 
-    if Path(path).suffix.lower() in (".npz", ".csv"):
+    if Path(path).suffix.lower() in TRAJECTORY_SUFFIXES:
         return JointTrajectory.load(path), None
     from .retarget import retarget
 
-    motion = _load(path, skeleton, fps)
-    return retarget(motion, robot), motion
+    with _progress.step("loading motion"):
+        motion = _load(path, skeleton, fps)
+    with _progress.step("retargeting"):
+        return retarget(motion, robot), motion
 
 
-def _source_beats(traj: Any, motion: Any, source_bpm: float | None, source_beats: str | None):
+def _source_beats(traj: Any, motion: Any, source_bpm: float | None, source_beats: Any) -> Any:
+    """The source beat grid: ``source_beats`` (a BeatGrid or a beat file), a
+    constant ``source_bpm``, or estimated from the motion."""
     from . import beats as beat_sources
 
     if source_bpm is not None and source_beats is not None:
         raise RetempoError("give at most one of --source-bpm and --source-beats")
+    if isinstance(source_beats, beat_sources.BeatGrid):
+        return source_beats
     if source_beats is not None:
         return beat_sources.from_file(source_beats)
     t = traj.times
     if source_bpm is not None:
         return beat_sources.from_bpm(source_bpm, start=float(t[0]), duration=float(t[-1] - t[0]))
-    return beat_sources.from_motion(motion if motion is not None else traj)
+    with _progress.step("estimating beats"):
+        return beat_sources.from_motion(motion if motion is not None else traj)
 
 
-def _target(source: Any, speed: float | None, bpm: float | None, beats_file: str | None):
+def _target_spec(speed: float | None, bpm: float | None, beats_file: str | None) -> Any:
+    """Check that exactly one target is given; parse a beat file now."""
     from . import beats as beat_sources
 
     given = [x is not None for x in (speed, bpm, beats_file)]
     if sum(given) != 1:
         raise RetempoError("give exactly one of --speed, --bpm and --beats")
-    if speed is not None:
-        return {"speed": speed}
-    if bpm is not None:
-        grid = beat_sources.from_bpm(bpm, start=float(source.times[0]), count=source.n_beats)
-        return {"target_beats": grid}
-    return {"target_beats": beat_sources.from_file(beats_file)}
+    if beats_file is not None:
+        return {"target_beats": beat_sources.from_file(beats_file)}
+    return {"speed": speed, "bpm": bpm}
+
+
+def _target(source: Any, spec: dict[str, Any]) -> dict[str, Any]:
+    """Keyword arguments of :func:`retempo.scale` for the target ``spec``
+    (from :func:`_target_spec`), whose tempo must be within :data:`SPEED_RANGE`."""
+    from . import beats as beat_sources
+
+    if "target_beats" in spec:
+        _check_speed_ratio(source, spec["target_beats"])
+        return {"target_beats": spec["target_beats"]}
+    if spec["speed"] is not None:
+        return {"speed": spec["speed"]}
+    grid = beat_sources.from_bpm(spec["bpm"], start=float(source.times[0]), count=source.n_beats)
+    _check_speed_ratio(source, grid)
+    return {"target_beats": grid}
 
 
 scale_options = [
-    click.argument("motion", type=click.Path(exists=True, dir_okay=False)),
+    motion_argument,
     skeleton_option,
     fps_option,
-    click.option("--robot", "robot_name", required=True, help="Robot name or URDF/MJCF path."),
-    click.option("--speed", type=float, help="Play this many times faster."),
-    click.option("--bpm", type=float, help="Target tempo [beats/min]."),
+    robot_option,
+    click.option(
+        "--speed",
+        type=_Number(*SPEED_RANGE),
+        help=f"Play this many times faster ({SPEED_RANGE[0]:g} to {SPEED_RANGE[1]:g}).",
+    ),
+    click.option("--bpm", type=_Number(*BPM_RANGE), help="Target tempo [beats/min]."),
     click.option(
         "--beats",
         "beats_file",
         type=click.Path(exists=True, dir_okay=False),
         help="Target beat times file.",
     ),
-    click.option("--source-bpm", type=float, help="Tempo of the source motion [beats/min]."),
+    click.option(
+        "--source-bpm", type=_Number(*BPM_RANGE), help="Tempo of the source motion [beats/min]."
+    ),
     click.option(
         "--source-beats",
         type=click.Path(exists=True, dir_okay=False),
@@ -384,32 +783,58 @@ def _with_scale_options(f: Any) -> Any:
     return f
 
 
+def _prepare(
+    motion: str,
+    skeleton: str | None,
+    fps: float | None,
+    robot_name: str,
+    speed: float | None,
+    bpm: float | None,
+    beats_file: str | None,
+    source_bpm: float | None,
+    source_beats: str | None,
+    render_path: str | None = None,
+) -> tuple[Any, Any, Any, dict[str, Any]]:
+    """Check the input arguments (cheaply), then load: (robot, source
+    trajectory, source beats, target keyword arguments)."""
+    from .robots import load_robot
+
+    _check_motion(motion, skeleton, fps)
+    spec = _target_spec(speed, bpm, beats_file)
+    source_bpm, source_grid = _beats_spec(
+        source_bpm, source_beats, "--source-bpm", "--source-beats"
+    )
+    robot = load_robot(robot_name)
+    _check_renderable(robot, render_path)
+    traj, mocap = _source_trajectory(motion, skeleton, fps, robot)
+    source = _source_beats(traj, mocap, source_bpm, source_grid)
+    return robot, traj, source, _target(source, spec)
+
+
 @main.command("scale")
 @_with_scale_options
 @click.option(
     "-o",
     "--output",
     required=True,
-    type=click.Path(dir_okay=False),
+    type=trajectory_type,
     help="Output trajectory (.npz or .csv).",
 )
-@click.option("--report", "report_path", type=click.Path(dir_okay=False), help="JSON report.")
+@click.option("--report", "report_path", type=report_type, help="JSON report.")
 @click.option(
     "--plot",
     "plot_path",
-    type=click.Path(dir_okay=False),
-    help="Fig. 8-style angle/velocity plot of the most limited joint.",
+    type=plot_type,
+    help="Fig. 8-style angle/velocity plot of the most limited joint (.png, .pdf, .svg).",
 )
 @click.option(
     "--render",
     "render_path",
-    type=click.Path(dir_okay=False),
+    type=render_type,
     help="Video (.mp4/.gif) or contact sheet (.png) of the robot.",
 )
-@click.option(
-    "--policy", type=click.Choice(["error", "clamp", "stretch"]), default="error", show_default=True
-)
-@click.option("--levels", default=5, show_default=True)
+@policy_option
+@click.option("--levels", default=5, show_default=True, type=click.IntRange(1, 10))
 def scale_cmd(
     motion: str,
     skeleton: str | None,
@@ -430,53 +855,114 @@ def scale_cmd(
     """Play MOTION on ROBOT at a new tempo within its joint limits.
 
     Exit status: 0 on success, 2 when the limits cannot be met (the report is
-    still written), 1 on bad input.
+    still written, the trajectory is not), 1 on bad input.
     """
-    from .errors import InfeasibleError
-    from .robots import load_robot
     from .scale import scale
 
-    progress = _Progress(5)
-    robot = load_robot(robot_name)
-    traj, mocap = _source_trajectory(motion, skeleton, fps, robot)
-    progress.step("loaded")
-    source = _source_beats(traj, mocap, source_bpm, source_beats)
-    target = _target(source, speed, bpm, beats_file)
-    progress.step("beats")
+    _check_outputs(output=output, report=report_path, plot=plot_path, render=render_path)
+    robot, traj, source, target = _prepare(
+        motion,
+        skeleton,
+        fps,
+        robot_name,
+        speed,
+        bpm,
+        beats_file,
+        source_bpm,
+        source_beats,
+        render_path,
+    )
+    written = _Written()
+    return_code = 0
     try:
-        result = scale(traj, source, robot=robot, levels=levels, policy=policy, **target)
-        infeasible = None
-    except InfeasibleError as exc:
-        result, infeasible = exc.result, exc
-    progress.step("scaled")
-    if result is not None and infeasible is None:
-        result.trajectory.save(output)
-    if report_path and result is not None:
-        result.report.save(report_path)
-    progress.step("saved")
-    if result is not None and infeasible is None:
-        if plot_path:
-            _plot_most_limited(traj, result, robot, plot_path)
-        if render_path:
-            from .render import render
+        with _progress.step("scaling"):
+            try:
+                result = scale(traj, source, robot=robot, levels=levels, policy=policy, **target)
+                infeasible: str | None = None
+            except InfeasibleError as exc:
+                if exc.result is None:
+                    raise
+                result, infeasible = exc.result, str(exc)
+        if infeasible is None and not result.report.feasible:
+            infeasible = "the limits are not met (see above)"
+        if infeasible is None:
+            result.trajectory.save(output)
+            written.add(output)
+        if report_path:
+            result.report.save(report_path)
+            written.add(report_path)
+        click.echo(summary_text(result.report))
+        if infeasible is not None:
+            _print_infeasible(infeasible)
+            return_code = 2
+        else:
+            if plot_path:
+                with _progress.step("plotting"):
+                    _fig8_original_and_result(traj, source, target, robot, result, plot_path)
+                written.add(plot_path)
+            if render_path:
+                from .render import render
 
-            render(result.trajectory, robot, render_path)
-    progress.step("done")
-    progress.close()
-    if infeasible is not None:
-        click.echo(f"retempo: infeasible: {infeasible}", err=True)
-        sys.exit(2)
-    click.echo(result.report.summary())
-    click.echo(f"wrote {output}")
+                render(result.trajectory, robot, render_path)
+                written.add(render_path)
+    finally:
+        written.echo()
+    if return_code:
+        sys.exit(return_code)
 
 
-def _plot_most_limited(source: Any, result: Any, robot: Any, path: str) -> None:
+def _print_infeasible(message: str) -> None:
+    click.echo(f"retempo: infeasible: {cli_text(message)}", err=True)
+
+
+def _most_limited(naive: Any, joints: Any, limits: Any) -> str:
+    """The joint whose time-scaled original goes furthest beyond its velocity limit."""
+    cols = [naive.index(n) for n in joints]
+    q = naive.positions[:, cols]
+    v = np.abs(np.diff(q, axis=0)) / np.diff(naive.times)[:, None]
+    return str(joints[int(np.argmax(v.max(axis=0) / limits.velocity))])
+
+
+def _fig8(series: list[tuple[Any, str]], joint: str, limits: Any, path: str) -> None:
+    """Fig. 8 of ``series`` ((trajectory, label) pairs on the output time axis)."""
     from .plot import fig8
 
+    fig8([t for t, _ in series], [label for _, label in series], joint, limits=limits, path=path)
+
+
+def _fig8_against_baselines(table: Any, robot: Any, path: str) -> None:
+    """``compare --plot``: the time-scaled original, retempo and Pollard et al."""
+    _fig8(
+        [
+            (table.trajectories["naive"], "original (time-scaled)"),
+            (table.trajectories["retempo"], "retempo"),
+            (table.trajectories["pollard"], "Pollard et al."),
+        ],
+        table.most_limited_joint,
+        robot.limits.subset(table.joints),
+        path,
+    )
+
+
+def _fig8_original_and_result(
+    traj: Any, source: Any, target: dict[str, Any], robot: Any, result: Any, path: str
+) -> None:
+    """``scale --plot``: the original time-warped onto the target beats (as in
+    ``compare --plot``) and the result, on the output time axis."""
+    from .baselines import naive
+
+    original = naive(traj, source, robot=robot, **target)
     lim = robot.limits.subset(result.scaled_joints)
-    v = np.abs(result.trajectory.subset(result.scaled_joints).velocities()) / lim.velocity
-    joint = result.scaled_joints[int(np.argmax(v.max(axis=0)))]
-    fig8([source, result.trajectory], ["original", "retempo"], joint, limits=lim, path=path)
+    same_tempo = target.get("speed") == 1.0
+    _fig8(
+        [
+            (original, "original" if same_tempo else "original (time-scaled)"),
+            (result.trajectory, "retempo"),
+        ],
+        _most_limited(original, result.scaled_joints, lim),
+        lim,
+        path,
+    )
 
 
 @main.command("compare")
@@ -484,9 +970,10 @@ def _plot_most_limited(source: Any, result: Any, robot: Any, path: str) -> None:
 @click.option(
     "--plot",
     "plot_path",
-    type=click.Path(dir_okay=False),
-    help="Fig. 8-style plot of ours against the baselines.",
+    type=plot_type,
+    help="Fig. 8-style plot of ours against the baselines (.png, .pdf, .svg).",
 )
+@policy_option
 def compare_cmd(
     motion: str,
     skeleton: str | None,
@@ -498,36 +985,40 @@ def compare_cmd(
     source_bpm: float | None,
     source_beats: str | None,
     plot_path: str | None,
+    policy: str,
 ) -> None:
-    """Compare retempo's scaling with the naive, clip and Pollard baselines."""
+    """Compare retempo's scaling with the naive, clip and Pollard baselines.
+
+    Exit status: 0 on success, 2 when retempo cannot meet the limits (the
+    table is still printed), 1 on bad input.
+    """
     from .compare import compare
-    from .robots import load_robot
 
-    robot = load_robot(robot_name)
-    traj, mocap = _source_trajectory(motion, skeleton, fps, robot)
-    source = _source_beats(traj, mocap, source_bpm, source_beats)
-    target = _target(source, speed, bpm, beats_file)
-    table = compare(traj, source, robot=robot, **target)
-    click.echo(table.format())
-    if plot_path:
-        from .plot import fig8
-
-        lim = robot.limits.subset(table.joints)
-        fig8(
-            [table.trajectories[k] for k in ("naive", "retempo", "pollard")],
-            ["original (time-scaled)", "retempo", "Pollard et al."],
-            table.most_limited_joint,
-            limits=lim,
-            path=plot_path,
-        )
-        click.echo(f"wrote {plot_path}")
+    _check_outputs(plot=plot_path)
+    robot, traj, source, target = _prepare(
+        motion, skeleton, fps, robot_name, speed, bpm, beats_file, source_bpm, source_beats
+    )
+    written = _Written()
+    try:
+        with _progress.step("comparing"):
+            table = compare(traj, source, robot=robot, policy=policy, **target)
+        click.echo(table.format())
+        if plot_path:
+            with _progress.step("plotting"):
+                _fig8_against_baselines(table, robot, plot_path)
+            written.add(plot_path)
+    finally:
+        written.echo()
+    if not table.feasible:
+        _print_infeasible(table.infeasible or "retempo cannot meet the limits")
+        sys.exit(2)
 
 
 @main.command("perform")
-@click.argument("motion", type=click.Path(exists=True, dir_okay=False))
+@motion_argument
 @skeleton_option
 @fps_option
-@click.option("--robot", "robot_name", required=True, help="Robot name or URDF/MJCF path.")
+@robot_option
 @click.option("--audio", type=click.Path(exists=True, dir_okay=False), help="Song to follow.")
 @click.option(
     "--beats",
@@ -535,15 +1026,17 @@ def compare_cmd(
     type=click.Path(exists=True, dir_okay=False),
     help="Heard beat times file (instead of --audio).",
 )
-@click.option("--source-bpm", type=float, help="Tempo of the source motion [beats/min].")
+@click.option(
+    "--source-bpm", type=_Number(*BPM_RANGE), help="Tempo of the source motion [beats/min]."
+)
 @click.option(
     "--source-beats",
     type=click.Path(exists=True, dir_okay=False),
     help="Beat times of the source motion; default estimated from the motion.",
 )
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False))
-@click.option("--report", "report_path", type=click.Path(dir_okay=False), help="JSON report.")
-@click.option("--render", "render_path", type=click.Path(dir_okay=False), help="Video.")
+@click.option("-o", "--output", required=True, type=trajectory_type, help="Commanded trajectory.")
+@click.option("--report", "report_path", type=report_type, help="JSON report.")
+@click.option("--render", "render_path", type=render_type, help="Video (.mp4 has the song).")
 def perform_cmd(
     motion: str,
     skeleton: str | None,
@@ -559,24 +1052,60 @@ def perform_cmd(
 ) -> None:
     """Follow live beats (from a song or a beat file) with MOTION on ROBOT,
     re-planning at every beat within the joint limits."""
-    from .perform import perform_cli
+    from . import beats as beat_sources
+    from .perform import Performer, _report, _write_json
+    from .robots import load_robot
+    from .trajectory import JointTrajectory
 
     if (audio is None) == (beats_file is None):
         raise RetempoError("give exactly one of --audio and --beats")
-    perform_cli(
-        motion,
-        skeleton,
-        fps,
-        robot_name,
-        audio,
-        beats_file,
-        source_bpm,
-        source_beats,
-        output,
-        report_path,
-        render_path,
+    _check_motion(motion, skeleton, fps)
+    _check_outputs(output=output, report=report_path, render=render_path)
+    source_bpm, source_grid = _beats_spec(
+        source_bpm, source_beats, "--source-bpm", "--source-beats"
     )
-    click.echo(f"wrote {output}")
+    robot = load_robot(robot_name)
+    _check_renderable(robot, render_path)
+    # The beats first: a bad audio file fails before any other work.
+    if audio is not None:
+        with _progress.step("tracking beats"):
+            heard = beat_sources.from_audio(audio)
+    else:
+        heard = beat_sources.from_file(beats_file)  # type: ignore[arg-type]
+    traj, mocap = _source_trajectory(motion, skeleton, fps, robot)
+    source = _source_beats(traj, mocap, source_bpm, source_grid)
+    performer = Performer(traj, source, robot=robot)
+    beat_times = np.asarray(heard.times, dtype=float)
+    times, rows = [], []
+    with _progress.step("performing", total=beat_times.size, unit="beats") as bar:
+        reached = 0
+        for t, q in performer.stream(beat_times):
+            times.append(t)
+            rows.append(q)
+            now = int(np.searchsorted(beat_times, t, side="right"))
+            if now > reached:
+                bar.advance(now - reached)
+                reached = now
+    out = JointTrajectory(np.stack(rows), performer.joint_names, times=np.array(times))
+    written = _Written()
+    try:
+        out.save(output)
+        written.add(output)
+        if report_path:
+            with _progress.step("measuring"):
+                data = _report(performer, beat_times, out)
+            data["log"] = performer.log
+            _write_json(report_path, data)
+            written.add(report_path)
+        if render_path:
+            from .render import AUDIO_SUFFIXES, render
+
+            # The song plays in the video (trajectory time is song time); .gif/.png are silent.
+            song = audio if Path(render_path).suffix.lower() in AUDIO_SUFFIXES else None
+            render(out, robot, render_path, audio=song)
+            written.add(render_path)
+    finally:
+        written.echo()
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,6 +18,9 @@ __all__ = ["Comparison", "compare"]
 
 METHODS = ("retempo", "naive", "clip", "pollard")
 
+_SCALE_POLICY: str = inspect.signature(scale).parameters["policy"].default
+"""The default ``policy`` of :func:`retempo.scale`, which :func:`compare` shares."""
+
 
 @dataclass
 class Comparison:
@@ -27,6 +31,10 @@ class Comparison:
     joints: tuple[str, ...]
     most_limited_joint: str
     notes: list[str] = field(default_factory=list)
+    feasible: bool = True
+    """Whether retempo's result meets the limits (``report.feasible``)."""
+    infeasible: str | None = None
+    """Why not: the message of the :class:`InfeasibleError` it raised, if any."""
 
     def format(self) -> str:
         head = (
@@ -64,23 +72,33 @@ def compare(
     limits: Any = None,
     rate: float | None = None,
     keyposes: Any = "auto",
+    policy: str = _SCALE_POLICY,
 ) -> Comparison:
     """Scale ``trajectory`` with :func:`retempo.scale` and each baseline, and
     measure: the largest velocity / limit and position violation (on the
     samples), the median keypose posture error against the original [deg],
     the detail kept (the share of the original's detail above a quarter beat
     that the output reproduces), and the tempo error (mean distance between each target keypose
-    time and the slowest moment of the output near it [ms])."""
+    time and the slowest moment of the output near it [ms]).
+
+    ``policy`` is passed to :func:`retempo.scale` (same default). When retempo
+    cannot meet the limits its best effort is measured, a note says so and
+    :attr:`Comparison.feasible` is False."""
     common = dict(speed=speed, target_beats=target_beats, robot=robot, limits=limits, rate=rate)
     plan = resolve(trajectory, beats, **common)
     kp = _keypose_beats(keyposes, plan, plan.source_columns())
     notes = []
     outputs: dict[str, JointTrajectory] = {}
+    infeasible = None
     try:
-        ours = scale(trajectory, beats, keyposes=kp, **common)
+        ours = scale(trajectory, beats, keyposes=kp, policy=policy, **common)
     except InfeasibleError as exc:
-        ours = exc.result
-        notes.append(f"retempo: infeasible ({len(exc.problems)} segment/joint pairs)")
+        if exc.result is None:
+            raise
+        ours, infeasible = exc.result, str(exc)
+    feasible = infeasible is None and bool(ours.report.feasible)
+    if not feasible:
+        notes.append(f"retempo: infeasible ({len(ours.report.problems)} segment/joint pairs)")
     outputs["retempo"] = ours.trajectory
     outputs["naive"] = baselines.naive(trajectory, beats, **common)
     outputs["clip"] = baselines.clip(trajectory, beats, **common)
@@ -134,4 +152,6 @@ def compare(
         joints=plan.scaled,
         most_limited_joint=plan.scaled[int(np.argmax(ratio))],
         notes=notes,
+        feasible=feasible,
+        infeasible=infeasible,
     )

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from . import _progress
 from ._validate import finite_scalar, positive_scalar
 from .errors import RetempoError
 
@@ -272,23 +273,12 @@ def render_frames(
 
 
 def _write_atomically(path: Path, write: Any) -> None:
-    """``write(temporary path)`` next to ``path``, then rename it over ``path``."""
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=directory)
-    os.close(fd)
-    try:
-        write(tmp)
-        # mkstemp makes the file private; give it the permissions of a normal new file.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    """``write(temporary path)`` next to ``path``, then rename it over ``path``
+    (:func:`retempo._io.atomic_write_path`: mode 0o666 & ~umask, no temporary
+    file left when the write fails or is interrupted)."""
+    from ._io import atomic_write_path
+
+    atomic_write_path(path, write)
 
 
 def _ffmpeg(args: list[str]) -> tuple[int, str]:
@@ -483,8 +473,13 @@ def render(
         if song is not None:
             # Before the (slow) rendering, so that a bad song fails fast.
             _check_audio(song)
-        frames = render_frames(
-            trajectory, robot, times, width=width, height=height, simulation=simulation
+        frames = _progress.track(
+            render_frames(
+                trajectory, robot, times, width=width, height=height, simulation=simulation
+            ),
+            "rendering frames",
+            total=times.shape[0],
+            unit="frames",
         )
 
         def write_video(tmp: str) -> None:
@@ -527,7 +522,14 @@ def render(
     except ImportError:
         raise RetempoError(f"{out}: writing {suffix} needs Pillow (pip install pillow)") from None
     images = list(
-        render_frames(trajectory, robot, times, width=width, height=height, simulation=simulation)
+        _progress.track(
+            render_frames(
+                trajectory, robot, times, width=width, height=height, simulation=simulation
+            ),
+            "rendering frames",
+            total=times.shape[0],
+            unit="frames",
+        )
     )
     if suffix == ".png":
         sheet = _contact_sheet(images, times)
