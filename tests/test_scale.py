@@ -58,8 +58,9 @@ def assert_within_limits(result, limits):
 def test_limits_hold_or_infeasible_for_a_stated_reason(speed, vel, pos, acc, seed, joints):
     d, traj = dance_trajectory(n_joints=joints, n_beats=8, seed=seed)
     lim = box_limits(d.joint_names, pos, vel, acc)
+    kw = dict(speed=speed, limits=lim, rate=100, keyposes=d.keypose_beats)
     try:
-        result = scale(traj, d.beats, speed=speed, limits=lim, rate=100, keyposes=d.keypose_beats)
+        result = scale(traj, d.beats, policy="error", **kw)
     except InfeasibleError as exc:
         assert exc.problems
         for p in exc.problems:
@@ -67,12 +68,19 @@ def test_limits_hold_or_infeasible_for_a_stated_reason(speed, vel, pos, acc, see
             assert p["joint"] in d.joint_names
             j = lim.index(p["joint"])
             bound = {"position": pos, "velocity": vel, "acceleration": acc}[p["kind"]]
-            # The reason is true: the reported value really exceeds that limit.
-            assert abs(p["estimate"]) > bound * (1 - 1e-3)
-            if p["kind"] == "position":
-                # A keypose or the curve through them is outside the range.
-                assert abs(p["estimate"]) > lim.upper[j] * (1 - 1e-6)
-        return
+            # The reason is true: the output reaches that value, beyond the limit.
+            assert abs(p["value"]) > bound
+            nu = ("position", "velocity", "acceleration").index(p["kind"])
+            at = exc.result.evaluate([p["time"]], nu)[0, exc.result.joint_names.index(p["joint"])]
+            assert abs(at - p["value"]) <= 1e-9 * (1 + abs(at))
+            assert abs(p["limit"]) == pytest.approx(bound if nu else abs(lim.upper[j]))
+        # The default clamps into the range and degrades instead: a result
+        # within the limits, with what was given up listed.
+        result = scale(traj, d.beats, **kw)
+        rep = result.report
+        assert rep.degraded == any(a["kind"] == "attenuate" for a in rep.adjustments)
+        assert not rep.degraded or rep.problems
+        assert rep.adjustments or not rep.problems
     assert result.report.feasible
     assert_within_limits(result, lim)
 
@@ -156,7 +164,9 @@ def test_infeasible_keypose_outside_range_raises_then_clamp_fixes_it():
     d, traj = dance_trajectory(n_beats=8)
     lim = box_limits(d.joint_names, pos=0.2, vel=50.0)
     with pytest.raises(InfeasibleError, match="position") as info:
-        scale(traj, d.beats, speed=1.0, limits=lim, rate=100, keyposes=d.keypose_beats)
+        scale(
+            traj, d.beats, speed=1.0, limits=lim, rate=100, keyposes=d.keypose_beats, policy="error"
+        )
     assert all(p["kind"] == "position" for p in info.value.problems)
     r = scale(
         traj, d.beats, speed=1.0, limits=lim, rate=100, keyposes=d.keypose_beats, policy="clamp"
@@ -169,7 +179,9 @@ def test_stretch_breaks_beat_sync_but_meets_the_limits():
     d, traj = dance_trajectory(n_beats=8)
     lim = box_limits(d.joint_names, vel=1.0)
     with pytest.raises(InfeasibleError, match="velocity"):
-        scale(traj, d.beats, speed=2.0, limits=lim, rate=100, keyposes=d.keypose_beats)
+        scale(
+            traj, d.beats, speed=2.0, limits=lim, rate=100, keyposes=d.keypose_beats, policy="error"
+        )
     r = scale(
         traj, d.beats, speed=2.0, limits=lim, rate=100, keyposes=d.keypose_beats, policy="stretch"
     )

@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import logging
 
-from . import analysis, baselines, beats, bspline, examples, keyposes, plugins
+from . import analysis, baselines, batch, beats, bspline, examples, keyposes, plugins
 from ._core import __version__
 from .beats import BeatGrid
 from .bspline import Hierarchy, UniformBSpline, fit, fit_hierarchy, quintic_alpha
-from .errors import InfeasibleError, RetempoError
+from .errors import InfeasibleError, RetempoError, RetempoWarning
 from .hookspecs import hookimpl
 from .keyposes import Keyposes
 from .limits import JointLimits, limits_for
@@ -40,6 +40,7 @@ __all__ = [
     "Robot",
     "RetargetReport",
     "RetempoError",
+    "RetempoWarning",
     "ScaleReport",
     "ScaleResult",
     "SimulationResult",
@@ -48,6 +49,7 @@ __all__ = [
     "analysis",
     "balance_legs",
     "baselines",
+    "batch",
     "beats",
     "bspline",
     "examples",

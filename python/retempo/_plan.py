@@ -5,6 +5,7 @@ and the output sample times."""
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -12,11 +13,14 @@ import numpy as np
 
 from ._validate import FloatArray, positive_scalar
 from .beats import BeatGrid
-from .errors import RetempoError
+from .errors import RetempoError, RetempoWarning
 from .limits import JointLimits
 from .trajectory import JointTrajectory
 
-__all__ = ["Plan", "resolve"]
+__all__ = ["MAX_SAMPLES", "Plan", "resolve"]
+
+MAX_SAMPLES = 50_000_000
+"""Upper bound on the output samples of one call (a memory guard)."""
 
 
 @dataclass(frozen=True)
@@ -136,8 +140,30 @@ def resolve(
             f"beats: the motion ({t[0]:g}..{t[-1]:g} s) and the beat grids share only "
             f"{max(hi - lo, 0.0):.3g} beats; at least one whole beat is needed"
         )
+    covered = float(source.to_beats(t[-1])) - hi
+    if covered > 1.0 + 1e-9:
+        # Documented: the output covers the beats that both grids and the
+        # motion share; a grid that ends well before the motion says so.
+        warnings.warn(
+            f"beats: the beat grids end {covered:.3g} beats before the motion "
+            f"(at {float(source.to_time(hi)):g} s of {t[-1]:g} s); only beats "
+            f"{lo:g}..{hi:g} are played",
+            RetempoWarning,
+            stacklevel=3,
+        )
     tau0, tau1 = float(target.to_time(lo)), float(target.to_time(hi))
-    n = int(math.floor((tau1 - tau0) * out_rate + 1e-9)) + 1
+    span = (tau1 - tau0) * out_rate
+    if not span <= MAX_SAMPLES:
+        raise RetempoError(
+            f"speed: the output would last {tau1 - tau0:.4g} s, {span:.4g} samples at "
+            f"{out_rate:g} Hz (at most {MAX_SAMPLES:.0e}); use a larger speed or a lower rate"
+        )
+    n = int(math.floor(span + 1e-9)) + 1
+    if n < 2:
+        raise RetempoError(
+            f"speed: the output would last {tau1 - tau0:.3g} s, less than one sample "
+            f"interval at {out_rate:g} Hz; use a smaller speed or a higher rate"
+        )
     times = tau0 + np.arange(n) / out_rate
     return Plan(
         trajectory=trajectory,

@@ -7,7 +7,7 @@ not know retempo.
 
 from __future__ import annotations
 
-__all__ = ["InfeasibleError", "RetempoError"]
+__all__ = ["InfeasibleError", "RetempoError", "RetempoWarning"]
 
 
 class RetempoError(ValueError):
@@ -27,3 +27,8 @@ class InfeasibleError(RetempoError):
         super().__init__(message)
         self.problems = problems or []
         self.result = result
+
+
+class RetempoWarning(UserWarning):
+    """Something was assumed or left out on the caller's behalf; the message
+    says what (for example an assumed frame rate, or motion after the last beat)."""

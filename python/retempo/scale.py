@@ -20,11 +20,26 @@ beat, and as much detail is kept as the limits allow:
    reference (the curve through the keyposes, or the rest pose), never toward
    zero. Neighbouring segments are joined by the quintic blend of Eq. 16-17
    and re-checked until nothing is violated.
+4. The final trajectory is verified exactly in continuous time (every
+   polynomial piece of position, velocity and acceleration, blends included,
+   through its extrema); a segment and joint is infeasible only where that
+   verification finds the output beyond a limit.
+5. Where a joint still breaks a limit (keyposes that the robot cannot
+   connect in the time, say), the default policy ``"degrade"`` draws that
+   joint's whole motion toward a centre pose, ``c + beta (theta - c)``, with
+   the largest ``beta`` that the exact extremes allow: the result always
+   respects the limits, and the report lists what was given up.
+
+Position limits: the motion and the keypose postures are kept at least
+``ROOM`` (a relative 1e-5 of each joint's range, or ``10 * margin`` when
+larger) inside the range, so that a retarget that rides on a limit is not
+infeasible.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -33,7 +48,7 @@ import numpy as np
 
 from . import _core
 from ._plan import Plan, resolve
-from ._validate import FloatArray, as_float_array, check_finite, int_at_least, positive_scalar
+from ._validate import FloatArray, as_float_array, check_finite, positive_scalar
 from .beats import BeatGrid
 from .bspline import Hierarchy, fit, fit_hierarchy
 from .errors import InfeasibleError, RetempoError
@@ -42,14 +57,22 @@ from .trajectory import JointTrajectory, atomic_write_text
 
 __all__ = ["ScaleReport", "ScaleResult", "keypose_hierarchy", "scale"]
 
-POLICIES = ("error", "clamp", "stretch")
-_DENSE = 4  # the report measures the limits on a grid this much denser than the output
+POLICIES = ("degrade", "error", "clamp", "stretch")
+DEFAULT_POLICY = "degrade"
+ROOM = 1e-5
+"""Relative distance of the motion from its position limits (see the module docs)."""
+MAX_LEVELS = 12
+MAX_OVERSAMPLE = 64
+_KEPT_DEG = 0.5  # a keypose is kept within this posture error [deg] ...
+_KEPT_SPEED = 0.01  # ... and this |v| / v_max
+
+log = logging.getLogger("retempo.scale")
 
 
 @dataclass
 class ScaleReport:
-    """What :func:`scale` achieved, measured on a grid 4x denser than the
-    output samples (the kernel itself checks between its check points)."""
+    """What :func:`scale` achieved. The maxima are exact in continuous time
+    (the kernel verifies every polynomial piece through its extrema)."""
 
     feasible: bool
     max_position_violation: float
@@ -67,11 +90,21 @@ class ScaleReport:
     weighted by the layer's energy there (1 = all of the layer kept): how much
     of the detail that is really there survives."""
     adjustments: list[dict[str, Any]] = field(default_factory=list)
-    """Clamps or stretches made by the policy."""
+    """Clamps, stretches and attenuations made by the policy."""
     problems: list[dict[str, Any]] = field(default_factory=list)
-    """(segment, joint) pairs no weighting could make feasible."""
+    """(segment, joint) pairs no weighting could make feasible: where the
+    weight search's result breaks a limit, verified exactly (value reached
+    and limit). With ``"degrade"`` these were then attenuated (see
+    ``adjustments``)."""
     speed: float | None = None
     """Mean tempo ratio target / source."""
+    degraded: bool = False
+    """Whether joints were attenuated beyond the weight search to meet the limits."""
+    keyposes_missed: list[dict[str, Any]] = field(default_factory=list)
+    """Keyposes not kept (posture error over 0.5 deg or |v| over 1 % of v_max at
+    the target beat), with the achieved error and the reason."""
+    exact: bool = True
+    """Whether the maxima are exact (else some are sound upper bounds)."""
 
     def to_dict(self) -> dict[str, Any]:
         def plain(v: Any) -> Any:
@@ -87,7 +120,13 @@ class ScaleReport:
                 return v.item()
             return v
 
-        return {k: plain(v) for k, v in self.__dict__.items()}
+        out = {k: plain(v) for k, v in self.__dict__.items()}
+        # Keys carry their units.
+        out["max_position_violation_rad"] = out.pop("max_position_violation")
+        kp = out.pop("keypose_error")
+        out["keypose_error_rad"] = kp
+        out["keypose_error_deg"] = [math.degrees(x) for x in kp]
+        return out
 
     def save(self, path: Any) -> None:
         """Write :meth:`to_dict` as JSON, atomically."""
@@ -96,7 +135,11 @@ class ScaleReport:
     def summary(self) -> str:
         acc = "-" if self.max_acceleration_ratio is None else f"{self.max_acceleration_ratio:.3f}"
         kp = self.keypose_error
-        kp_text = f"{np.degrees(np.median(kp)):.3f} deg median" if kp.size else "none"
+        kp_text = (
+            f"{np.degrees(np.median(kp)):.3f} deg median, {np.degrees(np.max(kp)):.3f} deg worst"
+            if kp.size
+            else "none"
+        )
         kept = ", ".join(f"{e:.2f}" for e in self.retained_energy)
         lines = [
             f"feasible: {self.feasible}",
@@ -109,11 +152,21 @@ class ScaleReport:
         ]
         for a in self.adjustments:
             lines.append(f"adjustment: {a['kind']} {a.get('detail', '')}".rstrip())
+        label = "not kept" if self.feasible else "infeasible"
         for p in self.problems[:10]:
             lines.append(
-                f"infeasible: segment {p['segment']} (beats {p['beats'][0]:g}-{p['beats'][1]:g})"
-                f" joint {p['joint']}: {p['kind']} {p['value']:.4g} vs {p['limit']:.4g}"
+                f"{label}: segment {p['segment']} (beats {p['beats'][0]:g}-{p['beats'][1]:g})"
+                f" joint {p['joint']}: {p['kind']} {p['value']:.4g} beyond {p['limit']:.4g}"
             )
+        if len(self.problems) > 10:
+            lines.append(f"... and {len(self.problems) - 10} more")
+        for k in self.keyposes_missed[:10]:
+            lines.append(
+                f"keypose at beat {k['beat']:g} missed: {k['error_deg']:.2f} deg, "
+                f"|v|/v_max {k['speed_ratio']:.3f} ({k['reason']})"
+            )
+        if len(self.keyposes_missed) > 10:
+            lines.append(f"... and {len(self.keyposes_missed) - 10} more keyposes missed")
         return "\n".join(lines)
 
 
@@ -129,10 +182,13 @@ class ScaleResult:
         boundaries: FloatArray,
         report: ScaleReport,
         samples: FloatArray,
+        affine: tuple[FloatArray, FloatArray] | None = None,
     ) -> None:
         self._plan = plan
         self._scaled = scaled
         self._cols = plan.scaled_columns
+        # (centre, beta) per scaled joint: theta' = c + beta (theta - c).
+        self._affine = affine
         # `samples`: the scaled joints at the output times (from the report's pass).
         self.trajectory: JointTrajectory = plan.assemble(samples)
         self.weights: FloatArray = scaled.weights()
@@ -170,7 +226,7 @@ class ScaleResult:
         out = np.zeros((t.size, len(self.joint_names)))
         if nu == 0:
             out[:] = self._plan.held
-        out[:, self._cols] = self._scaled.evaluate(np.clip(t, lo, hi), nu)
+        out[:, self._cols] = _apply(self._affine, self._scaled.evaluate(np.clip(t, lo, hi), nu), nu)
         return out
 
     def __repr__(self) -> str:
@@ -178,6 +234,14 @@ class ScaleResult:
             f"ScaleResult({self.trajectory!r}, feasible={self.report.feasible}, "
             f"{len(self.segments)} segments, {len(self.keyposes)} keyposes)"
         )
+
+
+def _apply(affine: tuple[FloatArray, FloatArray] | None, x: FloatArray, nu: int) -> FloatArray:
+    """``c + beta (x - c)`` for positions, ``beta x`` for their derivatives."""
+    if affine is None:
+        return x
+    c, beta = affine
+    return c + beta * (x - c) if nu == 0 else beta * x
 
 
 def _keypose_beats(keyposes: Any, plan: Plan, positions: FloatArray) -> FloatArray:
@@ -201,6 +265,12 @@ def _keypose_beats(keyposes: Any, plan: Plan, positions: FloatArray) -> FloatArr
         check_finite("keyposes", beats)
     beats = np.unique(np.asarray(beats, dtype=float))
     lo, hi = plan.u_range
+    outside = np.flatnonzero((beats < lo - 1e-9) | (beats > hi + 1e-9))
+    if outside.size and not isinstance(keyposes, str):
+        raise RetempoError(
+            f"keyposes: beat {beats[outside[0]]:g} is outside the beats played "
+            f"({lo:g}..{hi:g}); {outside.size} keypose(s) outside"
+        )
     return beats[(beats >= lo) & (beats <= hi)]
 
 
@@ -357,27 +427,6 @@ def _interp_rows(x: Any, xp: FloatArray, fp: FloatArray) -> FloatArray:
     return fp[i] + t * (fp[i + 1] - fp[i])
 
 
-def _measure(plan: Plan, scaled: Any) -> tuple[tuple[float, float, float | None], FloatArray]:
-    """The report's limits on a grid ``_DENSE`` times denser than the output
-    (each output interval split evenly, so that every ``_DENSE``-th point is an
-    output sample), and the scaled joints' positions at the output samples,
-    from one pass."""
-    t = plan.times
-    frac = np.arange(_DENSE) / _DENSE
-    dense = np.concatenate([(t[:-1, None] + np.diff(t)[:, None] * frac).ravel(), t[-1:]])
-    lim = plan.limits
-    acc = None if lim.acceleration is None else np.ascontiguousarray(lim.acceleration)
-    pos, vel, a, samples = scaled.extremes_sampling(
-        dense,
-        _DENSE,
-        np.ascontiguousarray(lim.lower),
-        np.ascontiguousarray(lim.upper),
-        np.ascontiguousarray(lim.velocity),
-        acc,
-    )
-    return (pos, vel, a), samples
-
-
 def _retained(hier: Hierarchy, weights: FloatArray, boundaries: FloatArray) -> FloatArray:
     """Per layer, sum_s,j w E / sum_s,j E with E the layer's energy in segment s
     (the integral of its square over the segment, exact)."""
@@ -388,6 +437,118 @@ def _retained(hier: Hierarchy, weights: FloatArray, boundaries: FloatArray) -> F
         e = _core.segment_energy(c, layer.origin, layer.spacing, b)
         den = float(np.sum(e))
         out[k] = float(np.sum(weights[:, k] * e)) / den if den > 0 else 1.0
+    return out
+
+
+def _choice_int(name: str, value: Any, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise RetempoError(f"{name}: must be an integer in [{lo}, {hi}], got {value!r}")
+    if not lo <= int(value) <= hi:
+        raise RetempoError(f"{name}: must be in [{lo}, {hi}], got {value}")
+    return int(value)
+
+
+def _room(lim: JointLimits, margin: float) -> FloatArray:
+    """Distance [rad] the motion keeps from each position limit."""
+    span = lim.upper - lim.lower
+    return np.where(np.isfinite(span), max(ROOM, 10 * margin) * span, 0.0)
+
+
+def _run_kernel(layers, hier, ref, ref_origin, ref_spacing, lim, bounds, target, plan, opts):
+    return _core.scale_layers(
+        layers,
+        hier.origin,
+        hier.spacing,
+        ref,
+        ref_origin,
+        ref_spacing,
+        np.ascontiguousarray(lim.lower),
+        np.ascontiguousarray(lim.upper),
+        np.ascontiguousarray(lim.velocity),
+        None if lim.acceleration is None else np.ascontiguousarray(lim.acceleration),
+        bounds,
+        np.ascontiguousarray(target.times),
+        plan.rate,
+        opts["oversample"],
+        opts["margin"],
+        opts["blend"],
+    )
+
+
+def _exact(scaled: Any) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, bool]:
+    """Per joint ``(max, min)`` position, max ``|v|``, max ``|a|``, and whether exact."""
+    v = scaled.verification()
+    if v is None:  # only fail-fast runs, which scale() never makes
+        raise RetempoError("internal: the kernel returned an unverified result")
+    return v
+
+
+def _attenuation(
+    exact: tuple[FloatArray, FloatArray, FloatArray, FloatArray, bool],
+    lim: JointLimits,
+    room: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Per joint, the centre pose ``c`` and the largest ``beta`` in [0, 1] for
+    which ``c + beta (theta - c)`` keeps every limit, from the exact extremes
+    of ``theta``: velocity and acceleration scale by ``beta`` exactly, and
+    the positions stay between ``c`` and the old extremes."""
+    pmax, pmin, vmax, amax, _ = exact
+    lo, hi = lim.lower + room, lim.upper - room
+    c = np.clip(0.5 * (pmax + pmin), lo, hi)
+    # A hair below each limit, so that round-off keeps the result inside.
+    safe = 1.0 - 1e-9
+    with np.errstate(divide="ignore", invalid="ignore"):
+        beta = np.ones_like(c)
+        beta = np.minimum(
+            beta, np.where(vmax > lim.velocity * safe, lim.velocity * safe / vmax, 1.0)
+        )
+        if lim.acceleration is not None:
+            a = lim.acceleration
+            beta = np.minimum(beta, np.where(amax > a * safe, a * safe / amax, 1.0))
+        up = np.where(pmax > hi, (hi - c) / (pmax - c), 1.0)
+        down = np.where(pmin < lo, (c - lo) / (c - pmin), 1.0)
+    beta = np.minimum(beta, np.nan_to_num(np.minimum(up, down), nan=0.0, posinf=1.0))
+    return c, np.clip(beta, 0.0, 1.0)
+
+
+def _missed_keyposes(
+    result: ScaleResult,
+    original: FloatArray,
+    lim: JointLimits,
+    attenuated: dict[str, float],
+) -> list[dict[str, Any]]:
+    """The keyposes not kept at the target beat, with the achieved error and why."""
+    if not result.keyposes.size:
+        return []
+    cols = result._cols
+    pos = result.evaluate(result.keyposes, 0)[:, cols]
+    vel = result.evaluate(result.keyposes, 1)[:, cols]
+    err = np.degrees(np.abs(pos - original))
+    ratio = np.abs(vel) / lim.velocity
+    out = []
+    names = result.scaled_joints
+    for i in range(result.keyposes.size):
+        bad = np.flatnonzero((err[i] > _KEPT_DEG) | (ratio[i] > _KEPT_SPEED))
+        if not bad.size:
+            continue
+        j = int(bad[np.argmax(err[i, bad])])
+        name = names[j]
+        if name in attenuated:
+            reason = f"{name} attenuated to {attenuated[name]:.3g} of its motion to meet its limits"
+        elif not result.pinned[i]:
+            reason = "not pinned: closer than 2 beats to a pinned keypose"
+        else:
+            reason = f"{name}: detail attenuated there to meet its limits"
+        out.append(
+            {
+                "beat": float(result.keypose_beats[i]),
+                "time": float(result.keyposes[i]),
+                "joint": name,
+                "error_deg": float(err[i, j]),
+                "speed_ratio": float(ratio[i, j]),
+                "reason": reason,
+            }
+        )
     return out
 
 
@@ -403,7 +564,7 @@ def scale(
     levels: int = 5,
     rate: float | None = None,
     blend: float = 0.25,
-    policy: str = "error",
+    policy: str = DEFAULT_POLICY,
     window: float = 0.25,
     sparse: float = 2.0,
     oversample: int = 2,
@@ -421,34 +582,44 @@ def scale(
             ``upper_body`` joints are scaled, the others stay at rest.
         limits: Or explicit :class:`JointLimits`; their joints are scaled.
         keyposes: ``"auto"`` (speed-minima detector), ``None``, beat parameters,
-            or :class:`retempo.Keyposes`.
-        levels: Hierarchy layers (the paper uses 5).
+            or :class:`retempo.Keyposes`. Explicit keyposes outside the beats
+            played are an error.
+        levels: Hierarchy layers (the paper uses 5), 1 to 12.
         rate: Output rate [Hz]; default the robot's control rate, else the input's.
         blend: Blend length L of Eq. 16 [beats].
-        policy: ``"error"`` raises :class:`InfeasibleError` when no weighting
-            meets the limits; ``"clamp"`` clamps the motion (and so its
-            keyposes) into the position range first; ``"stretch"`` lengthens
-            the target beats that cannot be met (this breaks beat sync; the
-            report records it).
+        policy: What to do where no weighting of the layers meets the limits.
+            ``"degrade"`` (default) attenuates the joints that still break a
+            limit toward a centre pose until they meet it, so a
+            limit-respecting result is always returned; the report lists what
+            was given up (``problems``, ``adjustments``, ``keyposes_missed``)
+            and one warning is logged. ``"error"`` raises
+            :class:`InfeasibleError` instead. ``"clamp"`` first clamps the
+            motion (and so its keyposes) into the position range, then
+            degrades. ``"stretch"`` first lengthens the target beats that
+            cannot be met (this breaks beat sync; the report records it),
+            then degrades.
         window: Half-width [beats] of the dense sampling around keyposes (Fig. 5).
         sparse: Samples per finest knot interval kept away from keyposes.
-        oversample: Limit check points per output sample interval. The
-            kernel bounds the overshoot between check points, so the limits
-            hold in continuous time at any value; more points keep a little
-            more detail (about 0.3 % of the finest layer's energy from 2 to 4)
-            and take longer.
-        margin: Relative safety margin on the limits.
+        oversample: Check points of the weight search per output sample
+            interval, 1 to 64. The result is verified exactly in continuous
+            time whatever the value (a plan the check points pass but the
+            exact verification rejects is searched again more densely); more
+            points keep a little more detail and take longer.
+        margin: Relative safety margin on the limits, in [0, 0.5).
         segments_per_beat: Rhythm frames per beat, each with its own layer
             weights (the paper segments by beat; quarter beats keep more
             detail where only part of a beat is too fast).
     """
     if policy not in POLICIES:
         raise RetempoError(f"policy: must be one of {', '.join(POLICIES)}, got {policy!r}")
-    levels = int_at_least("levels", levels, 1)
-    segments_per_beat = int_at_least("segments_per_beat", segments_per_beat, 1)
+    levels = _choice_int("levels", levels, 1, MAX_LEVELS)
+    segments_per_beat = _choice_int("segments_per_beat", segments_per_beat, 1, 64)
+    oversample = _choice_int("oversample", oversample, 1, MAX_OVERSAMPLE)
     blend = positive_scalar("blend", blend)
     window = positive_scalar("window", window)
     sparse = positive_scalar("sparse", sparse)
+    if isinstance(margin, bool) or not (isinstance(margin, (int, float)) and 0 <= margin < 0.5):
+        raise RetempoError(f"margin: must be in [0, 0.5), got {margin!r}")
     plan = resolve(
         trajectory,
         beats,
@@ -460,28 +631,27 @@ def scale(
     )
     lim = plan.limits
     # The source motion of the scaled joints (re-resolving for a stretch
-    # keeps both): the clamp policy works on a copy, keyposes use this one.
+    # keeps both): the fit works on a copy kept inside the range, keyposes
+    # are measured against this one.
     src = plan.source_columns()
-    q = src
+    room = _room(lim, float(margin))
+    lo_in, hi_in = lim.lower + room, lim.upper - room
     adjustments: list[dict[str, Any]] = []
-    room = np.zeros(len(plan.scaled))
-    if policy == "clamp":
-        # Keep clear of the kernel's safety margin, which treats "at the limit" as beyond it.
-        room = np.where(
-            np.isfinite(lim.upper - lim.lower), 10 * margin * (lim.upper - lim.lower), 0
-        )
-        clipped = np.clip(q, lim.lower + room + 1e-12, lim.upper - room - 1e-12)
-        moved = np.flatnonzero(np.any(clipped != q, axis=0))
-        for j in moved:
+    if policy == "error":
+        # At the limit (within the room) is inside; beyond it stays beyond.
+        q = np.where((src >= lim.lower) & (src <= lim.upper), np.clip(src, lo_in, hi_in), src)
+    else:
+        q = np.clip(src, lo_in, hi_in)
+        beyond = (src < lim.lower - 1e-12) | (src > lim.upper + 1e-12)
+        for j in np.flatnonzero(np.any(beyond, axis=0)):
             adjustments.append(
                 {
                     "kind": "clamp",
                     "joint": plan.scaled[j],
-                    "detail": f"{plan.scaled[j]}: {int(np.sum(clipped[:, j] != q[:, j]))} frames "
+                    "detail": f"{plan.scaled[j]}: {int(np.sum(beyond[:, j]))} frames "
                     f"clamped into [{lim.lower[j]:.4g}, {lim.upper[j]:.4g}] rad",
                 }
             )
-        q = clipped
     u_all = np.asarray(plan.source.to_beats(plan.trajectory.times), dtype=float)
     lo, hi = plan.u_range
     origin = math.floor(lo + 1e-9)
@@ -491,58 +661,56 @@ def scale(
     w = _sample_weights(u, kp, int(levels), window, sparse)
     rest = plan.held[plan.scaled_columns] if robot is not None else np.mean(q, axis=0)
     hier, pinned, ref, ref_origin, ref_spacing = keypose_hierarchy(
-        u, q, kp, int(levels), origin, w, rest, lim, room if policy == "clamp" else None
+        u, q, kp, int(levels), origin, w, rest, lim, room
     )
     layers = [np.ascontiguousarray(layer.coefficients) for layer in hier.layers]
     bounds = _boundaries(lo, hi, blend, int(segments_per_beat))
+    opts = {"oversample": oversample, "margin": float(margin), "blend": blend}
     sweeps = 0
     target = plan.target
-    for _round in range(12):
-        scaled = _core.scale_layers(
-            layers,
-            hier.origin,
-            hier.spacing,
-            ref,
-            ref_origin,
-            ref_spacing,
-            np.ascontiguousarray(lim.lower),
-            np.ascontiguousarray(lim.upper),
-            np.ascontiguousarray(lim.velocity),
-            None if lim.acceleration is None else np.ascontiguousarray(lim.acceleration),
-            bounds,
-            np.ascontiguousarray(target.times),
-            plan.rate,
-            oversample,
-            margin,
-            blend,
-        )
-        sweeps += scaled.iterations
-        problems = scaled.problems()
-        if scaled.feasible or policy != "stretch":
-            break
-        # Lengthen every target beat interval that overlaps an infeasible segment.
-        times = target.times.copy()
-        intervals = np.diff(times)
-        stretched = set()
-        for s, _j, _info in problems:
-            a, b = bounds[s], bounds[s + 1]
-            for i in range(int(math.floor(a)), int(math.ceil(b))):
-                if 0 <= i < intervals.size:
-                    stretched.add(i)
-        for i in sorted(stretched):
-            intervals[i] *= 1.25
-        target = BeatGrid(np.concatenate([[times[0]], times[0] + np.cumsum(intervals)]))
-        adjustments.append(
-            {
-                "kind": "stretch",
-                "beats": sorted(int(i) for i in stretched),
-                "factor": 1.25,
-                "detail": f"beat intervals {sorted(int(i) for i in stretched)} x1.25",
-            }
-        )
-        plan = resolve(
-            trajectory, beats, target_beats=target, robot=robot, limits=limits, rate=rate
-        )
+    scaled = _run_kernel(
+        layers, hier, ref, ref_origin, ref_spacing, lim, bounds, target, plan, opts
+    )
+    sweeps += scaled.iterations
+    if policy == "stretch":
+        for _round in range(12):
+            if scaled.feasible:
+                break
+            # Lengthen every target beat interval that overlaps an infeasible segment.
+            times = target.times.copy()
+            intervals = np.diff(times)
+            stretched = set()
+            for s, _j, _info in scaled.problems():
+                a, b = bounds[s], bounds[s + 1]
+                for i in range(int(math.floor(a)), int(math.ceil(b))):
+                    if 0 <= i < intervals.size:
+                        stretched.add(i)
+            for i in sorted(stretched):
+                intervals[i] *= 1.25
+            trial = BeatGrid(np.concatenate([[times[0]], times[0] + np.cumsum(intervals)]))
+            try:
+                trial_plan = resolve(
+                    trajectory, beats, target_beats=trial, robot=robot, limits=limits, rate=rate
+                )
+                trial_scaled = _run_kernel(
+                    layers, hier, ref, ref_origin, ref_spacing, lim, bounds, trial, trial_plan, opts
+                )
+            except RetempoError as err:
+                # A stretch too abrupt for a monotone warp: stop stretching
+                # here and let the degrade step finish the job.
+                adjustments.append({"kind": "stretch-stopped", "detail": str(err)})
+                break
+            target, plan, scaled = trial, trial_plan, trial_scaled
+            sweeps += scaled.iterations
+            adjustments.append(
+                {
+                    "kind": "stretch",
+                    "beats": sorted(int(i) for i in stretched),
+                    "factor": 1.25,
+                    "detail": f"beat intervals {sorted(int(i) for i in stretched)} x1.25",
+                }
+            )
+    problems = scaled.problems()
     details = [
         {
             "segment": int(s),
@@ -552,15 +720,51 @@ def scale(
         }
         for s, j, info in problems
     ]
-    (pos, vel, acc), samples = _measure(plan, scaled)
+    exact = _exact(scaled)
+    affine = None
+    attenuated: dict[str, float] = {}
+    if not scaled.feasible and policy != "error":
+        c, beta = _attenuation(exact, lim, room)
+        affine = (c, beta)
+        for j in np.flatnonzero(beta < 1.0):
+            name = plan.scaled[j]
+            attenuated[name] = float(beta[j])
+            kinds = sorted({d["kind"] for d in details if d["joint"] == name})
+            adjustments.append(
+                {
+                    "kind": "attenuate",
+                    "joint": name,
+                    "factor": float(beta[j]),
+                    "centre": float(c[j]),
+                    "detail": f"{name}: motion scaled by {beta[j]:.3g} about {c[j]:.4g} rad "
+                    f"to meet its {' and '.join(kinds) or 'position'} limit",
+                }
+            )
+        log.warning(
+            "scale: %d joint(s) attenuated to meet their limits (%s); see report.problems",
+            len(attenuated),
+            ", ".join(f"{n} x{b:.2f}" for n, b in attenuated.items()),
+        )
+    samples = _apply(affine, scaled.evaluate(plan.times, 0), 0)
+    pmax, pmin, vmax, amax, is_exact = exact
+    if affine is not None:
+        c, beta = affine
+        pmax, pmin = c + beta * (pmax - c), c + beta * (pmin - c)
+        vmax, amax = beta * vmax, beta * amax
+    pos = float(max(0.0, np.max(pmax - lim.upper), np.max(lim.lower - pmin)))
+    vel = float(np.max(vmax / lim.velocity))
+    acc = None if lim.acceleration is None else float(np.max(amax / lim.acceleration))
+    feasible = bool(scaled.feasible) or affine is not None
     kp_out = scaled.beat_times(kp) if kp.size else np.zeros(0)
+    original = (
+        _interp_rows(plan.source.to_time(kp), plan.trajectory.times, src) if kp.size else None
+    )
     if kp.size:
-        original = _interp_rows(plan.source.to_time(kp), plan.trajectory.times, src)
-        kp_err = np.abs(scaled.evaluate(kp_out, 0) - original).max(axis=1)
+        kp_err = np.abs(_apply(affine, scaled.evaluate(kp_out, 0), 0) - original).max(axis=1)
     else:
         kp_err = np.zeros(0)
     report = ScaleReport(
-        feasible=bool(scaled.feasible),
+        feasible=feasible,
         max_position_violation=pos,
         max_velocity_ratio=vel,
         max_acceleration_ratio=acc,
@@ -570,10 +774,14 @@ def scale(
         adjustments=adjustments,
         problems=details,
         speed=float(plan.source.duration / plan.target.duration) if plan.target.duration else None,
+        degraded=affine is not None,
+        exact=bool(is_exact),
     )
-    result = ScaleResult(plan, scaled, kp, bounds, report, samples)
+    result = ScaleResult(plan, scaled, kp, bounds, report, samples, affine)
     result.pinned = pinned
-    if not scaled.feasible:
+    if kp.size:
+        report.keyposes_missed = _missed_keyposes(result, original, lim, attenuated)
+    if not feasible:
         listed = "; ".join(
             f"segment {d['segment']} (beats {d['beats'][0]:g}-{d['beats'][1]:g}) joint "
             f"{d['joint']}: {d['kind']} {d['value']:.4g} beyond {d['limit']:.4g}"
@@ -581,12 +789,8 @@ def scale(
         )
         more = f" and {len(details) - 8} more" if len(details) > 8 else ""
         raise InfeasibleError(
-            f"no weighting of the layers meets the limits: {listed}{more}; "
-            + (
-                "use policy='clamp' (keyposes out of range) or 'stretch', or looser limits"
-                if policy != "stretch"
-                else "stretching the beats did not help within 12 rounds"
-            ),
+            f"no weighting of the layers meets the limits: {listed}{more}; use "
+            "policy='degrade' (attenuate those joints), 'clamp' or 'stretch', or looser limits",
             problems=details,
             result=result,
         )

@@ -94,6 +94,9 @@ use crate::error::{check_finite, check_len, invalid, CoreError, Result};
 use crate::warp::TimeWarp;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+mod verify;
+pub use verify::{Verification, FEASIBLE_TOL};
+
 /// `self.fast(args)` (the AVX2 + FMA build) when the CPU has those features,
 /// else `self.plain(args)`.
 macro_rules! fast_or_plain {
@@ -712,9 +715,41 @@ pub struct Scaled {
     status: Vec<Status>,
     iterations: usize,
     check_points: usize,
+    verification: Option<Verification>,
 }
 
 impl Scaled {
+    /// The exact continuous-time extremes of the output over the segments'
+    /// range (see `verify`), computed before [`scale`] returns; `None` only
+    /// for a `fail_fast` run that stopped early.
+    pub fn verification(&self) -> Option<&Verification> {
+        self.verification.as_ref()
+    }
+
+    /// Verifies the output exactly over the segments' range under `limits`.
+    pub fn verify(&self, limits: &Limits) -> Result<Verification> {
+        validate_limits(limits, self.model.joints)?;
+        let b = &self.model.bounds;
+        Ok(verify::verify(
+            &self.model,
+            &self.baked,
+            limits,
+            b[0],
+            b[b.len() - 1],
+        ))
+    }
+
+    /// Takes the exact verification's verdict: a segment and joint is
+    /// infeasible exactly where the output breaks a limit.
+    fn adopt(&mut self, v: Verification) {
+        let jn = self.model.joints;
+        self.status.iter_mut().for_each(|s| *s = Status::Ok);
+        for &(s, j, viol) in &v.violations {
+            self.status[s * jn + j] = Status::Infeasible(viol);
+        }
+        self.verification = Some(v);
+    }
+
     pub fn n_segments(&self) -> usize {
         self.model.n_segments()
     }
@@ -2736,7 +2771,8 @@ fn validate_options(o: &Options, bounds: &[f64]) -> Result<()> {
     }
     for s in 0..bounds.len() - 1 {
         let len = bounds[s + 1] - bounds[s];
-        if o.blend > len {
+        // A segment a rounding error shorter than the blend is as long.
+        if o.blend > len * (1.0 + 1e-9) {
             return Err(invalid(
                 "blend",
                 format!(
@@ -2755,7 +2791,53 @@ fn validate_options(o: &Options, bounds: &[f64]) -> Result<()> {
 /// documentation for the model. `reference` is what attenuating the coarsest
 /// layer draws toward. Infeasible segments are reported in
 /// [`Scaled::status`], not as an error; errors are for bad input only.
+///
+/// Before it returns, the result is verified exactly in continuous time
+/// (every polynomial piece of position, velocity and acceleration, blends
+/// included, through its extrema; see `verify`), and the statuses are that
+/// verdict: a segment and joint is infeasible exactly where the output
+/// breaks a limit (beyond a relative [`FEASIBLE_TOL`]). Where the search's
+/// point checks passed a plan that the exact check rejects, the search runs
+/// again on denser check points (4x, then 16x) and then with a larger margin.
 pub fn scale(
+    layers: &[Curve],
+    reference: &Curve,
+    joints: usize,
+    limits: &Limits,
+    boundaries: &[f64],
+    warp: &TimeWarp,
+    options: &Options,
+) -> Result<Scaled> {
+    let mut opts = *options;
+    let mut res = search(layers, reference, joints, limits, boundaries, warp, &opts)?;
+    if opts.fail_fast && !res.feasible() {
+        return Ok(res);
+    }
+    for retry in 0..4 {
+        let v = res.verify(limits)?;
+        if v.feasible() || !res.feasible() || retry == 3 {
+            res.adopt(v);
+            return Ok(res);
+        }
+        if retry < 2 {
+            opts.oversample = opts.oversample.saturating_mul(4);
+        } else {
+            opts.margin = (opts.margin * 100.0).clamp(1e-4, 0.1);
+        }
+        match search(layers, reference, joints, limits, boundaries, warp, &opts) {
+            Ok(r) => res = r,
+            // Denser checks would exceed the memory guard: keep the verdict.
+            Err(_) => {
+                res.adopt(v);
+                return Ok(res);
+            }
+        }
+    }
+    Ok(res)
+}
+
+/// The weight search behind [`scale`], without the exact verification.
+fn search(
     layers: &[Curve],
     reference: &Curve,
     joints: usize,
@@ -2812,7 +2894,11 @@ pub fn scale(
         curves,
         warp: warp.clone(),
         bounds: boundaries.to_vec(),
-        blend: options.blend,
+        // Never longer than a segment (validated up to round-off).
+        blend: boundaries
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .fold(options.blend, f64::min),
     };
     let (lo, hi) = model.domain();
     let (b0, bn) = (boundaries[0], boundaries[boundaries.len() - 1]);
@@ -2914,6 +3000,7 @@ pub fn scale(
             status,
             iterations: 0,
             check_points: pts.tau.len(),
+            verification: None,
         });
     }
 
@@ -3138,6 +3225,7 @@ pub fn scale(
         status,
         iterations,
         check_points: pts.tau.len(),
+        verification: None,
     })
 }
 
@@ -3716,7 +3804,8 @@ mod tests {
                         v.value > 0.5 && v.limit <= 0.5 && v.estimate >= v.value,
                         "{v:?}"
                     );
-                    assert!(v.beat >= s as f64 && v.beat < s as f64 + 1.0, "{v:?}");
+                    // The worst point may be the boundary the segment shares.
+                    assert!(v.beat >= s as f64 && v.beat <= s as f64 + 1.0, "{v:?}");
                     assert!((v.time - 0.5 * v.beat).abs() < 1e-12);
                     assert!(!v.in_blend || v.beat < s as f64 + 0.125 || v.beat > s as f64 + 0.875);
                     assert_eq!(r.levels()[s * 2 + 1], 0.0);
@@ -3884,6 +3973,53 @@ mod tests {
     }
 
     /// `cargo test -p retempo-core --release -- --ignored --nocapture bench_`
+    #[test]
+    fn interval_polynomials_match_the_evaluation() {
+        for (speed, jitter, blend) in [(1.0, 0.0, 0.25), (0.5, 0.05, 0.1), (1.7, 0.04, 0.55)] {
+            let st = setup(2, 10, 4, &[0.0, 0.3]);
+            let times: Vec<f64> = (0..=10)
+                .map(|b| b as f64 / speed + jitter * (b as f64 * 1.7).sin())
+                .collect();
+            let warp = TimeWarp::new(&times).unwrap();
+            let limits = Limits {
+                lower: &[-0.8, -0.5],
+                upper: &[0.8, 1.0],
+                velocity: &[0.5, 0.6],
+                acceleration: None,
+            };
+            let mut opts = Options::new(100.0);
+            opts.blend = blend;
+            let r = scale(
+                &st.curves(),
+                &st.reference(),
+                2,
+                &limits,
+                &st.boundaries(),
+                &warp,
+                &opts,
+            )
+            .unwrap();
+            let mut hint = 0;
+            for k in 0..=2000 {
+                let u = 10.0 * k as f64 / 2000.0;
+                let want = verify::u_derivatives_at(&r.model, &r.baked, u);
+                let mix = r.model.mix_in(r.model.segment_near(u, &mut hint), u);
+                let (mut tmp, mut th) = (vec![0.0; 6], vec![0.0; 6]);
+                r.baked
+                    .theta(&r.model, mix, u, 1.0, 0.0, 3, &mut tmp, &mut th);
+                for j in 0..2 {
+                    for nu in 0..3 {
+                        let (a, b) = (want[j][nu], th[nu * 2 + j]);
+                        assert!(
+                            (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
+                            "u {u} j {j} nu {nu}: {a} vs {b} ({mix:?})"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     #[ignore]
     fn bench_three_minute_dance() {

@@ -110,6 +110,21 @@ impl TimeWarp {
         Self::new(&t)
     }
 
+    /// Piece `i`'s coefficients: `u = i + sum_k c[k] s^k`, `s = (tau - T_i) / dT_i`.
+    pub(crate) fn piece_coefficients(&self, i: usize) -> &[f64; 6] {
+        &self.pieces[i]
+    }
+
+    /// The tempo `du/dtau` [beat/s] of the linear continuation before the
+    /// first beat (`end = false`) or after the last (`end = true`).
+    pub(crate) fn end_rate(&self, end: bool) -> f64 {
+        if end {
+            self.rates[self.pieces.len()]
+        } else {
+            self.rates[0]
+        }
+    }
+
     /// Target beat times `T_i` [s].
     pub fn beat_times(&self) -> &[f64] {
         &self.times

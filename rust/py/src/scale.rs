@@ -144,6 +144,32 @@ impl PyScaled {
         self.inner.weights().into_pyarray(py).reshape([s, l, j])
     }
 
+    /// The exact continuous-time extremes over the segments' range, per
+    /// joint: `(position_max [rad], position_min [rad], |velocity| max
+    /// [rad/s], |acceleration| max [rad/s^2], exact)`, or None for a
+    /// fail-fast run that stopped early.
+    #[allow(clippy::type_complexity)]
+    fn verification<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> Option<(
+        Bound<'py, PyArray1<f64>>,
+        Bound<'py, PyArray1<f64>>,
+        Bound<'py, PyArray1<f64>>,
+        Bound<'py, PyArray1<f64>>,
+        bool,
+    )> {
+        self.inner.verification().map(|v| {
+            (
+                v.position_max.clone().into_pyarray(py),
+                v.position_min.clone().into_pyarray(py),
+                v.velocity_max.clone().into_pyarray(py),
+                v.acceleration_max.clone().into_pyarray(py),
+                v.exact,
+            )
+        })
+    }
+
     /// Infeasible (segment, joint, details) triples; empty when feasible.
     fn problems<'py>(&self, py: Python<'py>) -> PyResult<Vec<(usize, usize, Bound<'py, PyDict>)>> {
         let jn = self.inner.n_joints();
