@@ -338,3 +338,237 @@ def test_core_transition_check_matches_the_definition(seed, n, d, scale, acc):
     assert not _core.blend_within(t, 0.0, d, bad, b, lo, hi, vel, am)
     with pytest.raises(RetempoError):
         _core.blend_within(t, 0.0, d, [x[:-1] for x in a], b, lo, hi, vel, am)
+
+
+# ------------------------------------------------------------- robustness (issues 13, 19)
+
+
+def dense_state(p: Performer, t: np.ndarray) -> list[np.ndarray]:
+    """Positions, velocities and accelerations of the scaled joints of a
+    finished performance at the sorted times ``t``, from its pieces."""
+    idx = np.searchsorted(np.array(p._starts), t, side="right") - 1
+    out = [np.empty((t.size, p._cols.size)) for _ in range(3)]
+    for i in np.unique(idx):
+        m = idx == i
+        g = p._pieces[i].upto(t[m], 3)
+        for k in range(3):
+            out[k][m] = g[k]
+    return out
+
+
+def assert_dense_limits(p: Performer, t0: float, t1: float, density: int = 16) -> list:
+    t = np.arange(t0, t1, 1.0 / (p.rate * density))
+    q, v, a = dense_state(p, t)
+    lim = p.limits
+    assert np.all(q <= lim.upper + 1e-9) and np.all(q >= lim.lower - 1e-9)
+    ratio = np.abs(v) / lim.velocity
+    assert ratio.max() <= 1 + 1e-6, (
+        f"velocity {ratio.max():.6f} x limit at {t[ratio.max(1).argmax()]}"
+    )
+    if lim.acceleration is not None:
+        assert (np.abs(a) / lim.acceleration).max() <= 1 + 1e-6
+    return [t, q, v, a]
+
+
+def perform_at_beats(p: Performer, beats, clock_first=None) -> dict:
+    p.reset()
+    if clock_first is not None:
+        p.command(clock_first)
+    for b in beats:
+        p.push_beat(float(b))
+        p.command(float(b))
+    rp = [e for e in p.log if e["kind"] == "replan"]
+    return {
+        "replans": len(rp),
+        "last": rp[-1]["beat"] if rp else None,
+        "stops": [e["reason"] for e in p.log if e["kind"] == "stop"],
+    }
+
+
+def nominal_beats(dance) -> np.ndarray:
+    return 1.0 + 0.6 * np.arange(dance[1].beats.n_beats + 2)
+
+
+def test_a_near_duplicate_beat_is_merged(performer, dance, caplog):
+    nominal = nominal_beats(dance)
+    want = perform_at_beats(performer, nominal)
+    assert want["stops"] == ["motion ended"] and want["last"] == dance[1].beats.n_beats - 2
+    beats = list(nominal[:12]) + [nominal[11] + 1e-9] + list(nominal[12:])
+    with caplog.at_level("WARNING", logger="retempo.perform"):
+        got = perform_at_beats(performer, beats)
+    assert got == want
+    merged = [e for e in performer.log if e.get("merged") is not None]
+    assert len(merged) == 1 and merged[0]["merged"] == nominal[11]
+    assert sum("merged" in r.message for r in caplog.records) == 1
+    # a second double trigger: still one warning, two merged entries
+    caplog.clear()
+    beats2 = beats[:20] + [beats[19] + 0.01] + beats[20:]
+    with caplog.at_level("WARNING", logger="retempo.perform"):
+        perform_at_beats(performer, beats2)
+    assert sum("merged" in r.message for r in caplog.records) == 1
+    assert sum(1 for e in performer.log if e.get("merged") is not None) == 2
+
+
+def test_far_future_command_does_not_stop_the_dance(performer, dance, caplog):
+    nominal = nominal_beats(dance)
+    want = perform_at_beats(performer, nominal)
+    with caplog.at_level("WARNING", logger="retempo.perform"):
+        assert perform_at_beats(performer, nominal, clock_first=1e6) == want
+    assert any("ahead" in r.message for r in caplog.records)
+    # mid-dance: the wrong time is clamped to the clock (no jump in the command)
+    performer.reset()
+    for b in nominal[:10]:
+        performer.push_beat(float(b))
+        q_then = performer.command(float(b))
+    q_far = performer.command(1e9)
+    assert np.array_equal(q_far, q_then)
+    assert any(e.get("action") == "clamped command" for e in performer.log)
+    assert not performer.stopped
+    for b in nominal[10:]:
+        performer.push_beat(float(b))
+        performer.command(float(b))
+    rp = [e for e in performer.log if e["kind"] == "replan"]
+    assert rp[-1]["beat"] == want["last"]
+    assert [e["reason"] for e in performer.log if e["kind"] == "stop"] == ["motion ended"]
+    with pytest.raises(RetempoError, match="finite"):
+        performer.command(math.inf)
+
+
+def test_acceleration_limits_on_the_grid_match_offline(hrp2, dance):
+    traj, d = dance
+    lim = hrp2.limits.subset(traj.joint_names)
+    acc = JointLimits(lim.names, lim.lower, lim.upper, lim.velocity, np.full(len(lim.names), 60.0))
+    offline = retempo.scale(traj, d.beats, speed=1.0, limits=acc, rate=200.0, margin=0.05)
+    assert offline.report.feasible
+    p = Performer(traj, d.beats, limits=acc, rate=200.0)
+    period = float(d.beats.intervals[0])
+    heard = np.concatenate([[d.beats.times[0] - period], d.beats.times])
+    rows = list(p.stream(heard))
+    t = np.array([r[0] for r in rows])
+    q = np.stack([r[1] for r in rows])
+    assert [e["reason"] for e in p.log if e["kind"] == "stop"] == ["motion ended"]
+    assert not [e for e in p.log if e["kind"] in ("adjustment", "pause")]
+    m = (t >= offline.trajectory.times[0] + period) & (t <= offline.trajectory.times[-1] - period)
+    assert m.sum() > 1000
+    assert np.abs(q[m] - offline.evaluate(t[m])).max() <= 1e-6
+    assert_dense_limits(p, t[0], t[-1])
+
+
+def test_infeasible_plans_degrade_within_the_limits(hrp2, dance, caplog):
+    """Position limits the dance's keyposes lie outside of: no weighting can
+    meet them, yet the performer dances (degraded) within the limits."""
+    traj, d = dance
+    lim = hrp2.limits.subset(traj.joint_names)
+    q = traj.positions[:, [traj.index(n) for n in lim.names]]
+    lo, hi = lim.lower.copy(), lim.upper.copy()
+    moving = np.flatnonzero(np.ptp(q, axis=0) > 0.3)[:3]
+    lo[moving] = q[:, moving].min(axis=0) + 0.4 * np.ptp(q[:, moving], axis=0)
+    tight = JointLimits(lim.names, lo, hi, lim.velocity)
+    with pytest.raises(retempo.InfeasibleError):
+        retempo.scale(traj, d.beats, speed=1.0, limits=tight, rate=200.0, policy="error")
+    offline = retempo.scale(traj, d.beats, speed=1.0, limits=tight, rate=200.0, policy="clamp")
+    p = Performer(traj, d.beats, limits=tight, rate=200.0)
+    heard = np.concatenate([[d.beats.times[0] - 0.6], d.beats.times])
+    with caplog.at_level("WARNING", logger="retempo.perform"):
+        rows = list(p.stream(heard))
+    t = np.array([r[0] for r in rows])
+    assert [e["reason"] for e in p.log if e["kind"] == "stop"] == ["motion ended"]
+    tt, _, v, _ = assert_dense_limits(p, t[0], t[-1])
+    dancing = (tt >= heard[1]) & (tt <= heard[-1])
+    rms = np.sqrt(np.mean(v[dancing] ** 2))
+    vo = offline.evaluate(offline.trajectory.times, 1)
+    assert rms >= 0.5 * np.sqrt(np.mean(vo**2))
+    # one warning per cause, however many beats degrade
+    messages = [r.message for r in caplog.records]
+    assert len(messages) == len(set(messages))
+    warned = {e["cause"] for e in p.log if e["kind"] == "warning"}
+    assert "degraded" in warned or not [e for e in p.log if e.get("action") == "degraded"]
+
+
+def test_a_failed_replan_pauses_and_reenters(performer, dance, monkeypatch):
+    """When no transition keeps the limits for several beats the current plan
+    runs out: the robot halts, holds, and re-enters the dance from rest."""
+    nominal = nominal_beats(dance)
+    real = Performer._switch
+
+    def failing(self, old, new, now, *args):
+        if nominal[10] - 1e-9 <= now < nominal[14] - 1e-9:
+            return None
+        return real(self, old, new, now, *args)
+
+    monkeypatch.setattr(Performer, "_switch", failing)
+    t, q, v = run_dense(performer, nominal, density=4)
+    assert_within_limits(performer, t, q, v)
+    kinds = [e["kind"] for e in performer.log]
+    assert "pause" in kinds
+    assert [e["reason"] for e in performer.log if e["kind"] == "stop"] == ["motion ended"]
+    rp = [e for e in performer.log if e["kind"] == "replan"]
+    assert rp[-1]["beat"] == dance[1].beats.n_beats - 2
+    # it moves again after the pause
+    pause = next(e for e in performer.log if e["kind"] == "pause")
+    after = t > nominal[15]
+    assert np.abs(v[after]).max() > 0.1
+    assert pause["halt"] < nominal[15]
+
+
+def test_loop_fills_a_longer_song(hrp2, dance):
+    traj, d = dance
+    heard = ramp_beats(d.beats.n_beats * 2 + 10, 110.0, 120.0)
+    once = Performer(traj, d.beats, robot=hrp2)
+    t, q, v = run_dense(once, heard, density=2)
+    assert [e["reason"] for e in once.log if e["kind"] == "stop"] == ["motion ended"]
+    moving = t[np.abs(v).max(axis=1) > 1e-6]
+    assert moving[-1] < heard[-1] - 5.0  # the motion ran out long before the music
+    p = Performer(traj, d.beats, robot=hrp2, loop=True)
+    assert p.loop and p._period == d.beats.n_beats - 2
+    t, q, v = run_dense(p, heard, density=16)
+    assert_within_limits(p, t, q, v)
+    assert_c2_at_replans(p)
+    stops = [e for e in p.log if e["kind"] == "stop"]
+    assert [e["reason"] for e in stops] == ["beats stopped"]
+    assert stops[0]["time"] >= heard[-1]
+    rp = [e for e in p.log if e["kind"] == "replan"]
+    assert rp[-1]["beat"] == heard.size - 1 - p.count_in  # every heard beat danced
+    # it keeps dancing through every join: no pose held for a whole beat
+    dancing = (t >= heard[2]) & (t <= heard[-1])
+    still = np.abs(v[dancing]).max(axis=1) < 1e-3
+    run = longest = 0
+    for s in still:
+        run = run + 1 if s else 0
+        longest = max(longest, run)
+    assert longest * (t[1] - t[0]) < 0.5
+    # the looped hierarchy repeats itself where later passes re-use its second period
+    lo, per = p._u_range[0], p._period
+    u = np.linspace(lo + per - 0.5, lo + per + p.lookahead_beats + 3.0, 2001)
+    w = np.ones((len(p._layers), p._cols.size))
+    h1 = _core.evaluate_hierarchy(p._layers, p._origin, p._spacing, u, w, 0)
+    h2 = _core.evaluate_hierarchy(p._layers, p._origin, p._spacing, u + per, w, 0)
+    assert np.abs(h1 - h2).max() < 1e-3
+    with pytest.raises(RetempoError, match="loop"):
+        Performer(traj, d.beats, robot=hrp2, loop="yes")
+
+
+def test_loop_needs_two_beats(hrp2, dance):
+    traj, d = dance
+    short = traj.times < d.beats.times[1] + 0.3
+    tr = retempo.JointTrajectory(traj.positions[short], traj.joint_names, times=traj.times[short])
+    with pytest.raises(RetempoError, match="loop"):
+        Performer(tr, d.beats.times[:2], robot=hrp2, loop=True)
+
+
+def test_perform_cli_loop(tmp_path, dance):
+    from retempo.perform import perform_cli
+
+    traj, d = dance
+    motion = tmp_path / "dance.npz"
+    traj.save(motion)
+    heard = ramp_beats(d.beats.n_beats + 20, 110.0, 110.0)
+    beats_file = tmp_path / "beats.txt"
+    beats_file.write_text("\n".join(f"{x:.6f}" for x in heard) + "\n")
+    data = perform_cli(
+        str(motion), None, None, "hrp2", None, str(beats_file), 100.0, None,
+        str(tmp_path / "out.npz"), None, None, loop=True,
+    )  # fmt: skip
+    assert [s["reason"] for s in data["stops"]] == ["beats stopped"]
+    assert data["max_velocity_ratio"] <= 1 + 1e-6
+    assert data["replans"] >= heard.size - 3

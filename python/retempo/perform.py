@@ -25,25 +25,66 @@ Design choices (documented behaviour):
   with the quintic ``alpha`` of Eq. 16-17, C2 at both ends. Plans keep a
   relative ``margin`` (5 %) of the velocity/acceleration limits free for
   transitions. The kernel has checked the new plan itself in continuous
-  time; every transition is checked against the limits on a grid
-  ``check_oversample`` times denser than the control rate with a bound on
-  the overshoot between grid points; when that
-  fails, the transition is lengthened and the new plan attenuated (larger
-  margins), iterating; if nothing passes, the beat is logged and the robot
-  keeps the current plan (and so stops safely if no re-plan succeeds).
+  time; every transition is checked against the velocity/acceleration
+  limits on a grid ``check_oversample`` times denser than the control rate
+  with a bound on the overshoot between grid points (its positions are a
+  convex combination of two plans within the range). When the new plan
+  agrees with the current one over the transition (to 1e-9 of the limits:
+  beats where they were predicted) it is switched to without a check, so on
+  the planned grid :meth:`Performer.stream` is the offline result, also with
+  acceleration limits. When a transition fails, it is lengthened and the new
+  plan attenuated (margins 0.15, 0.3, 0.45), then the timing correction is
+  eased: plans whose target beats move only 1/2, 1/4 or none of the way from
+  the current plan's beats to the heard ones (later beats correct the rest).
+  If nothing passes, the beat is logged and the robot keeps the current plan.
+- **Degrading instead of freezing.** A plan the kernel finds infeasible (no
+  weighting keeps the limits in a window) is searched again with the
+  position margin relaxed to 1e-6 of the range (the margin is for
+  transitions, which cannot leave the range); if that is infeasible too, the
+  complete result is taken (the segments it could not fix at detail level
+  0) and each joint that still exceeds a limit there is drawn toward a centre
+  pose ``c`` (the middle of its range over the plan, kept 10 % of the range
+  inside the limits): ``theta' = c + beta (theta - c)``, ``beta`` from the
+  maxima measured on the check grid (with the overshoot bound), so velocity
+  and acceleration scale by ``beta`` and positions stay within the range.
+  Such plans are logged as ``degraded`` (joints, ``beta``, ``c``). If the
+  current plan runs out with no re-plan (beats still coming), the robot
+  slows to a halt as below and holds (a ``pause``); the next beat re-enters
+  from rest, if need be faded in: the plan drawn toward the posture held by
+  ``beta`` = 0.5 ... 0.05, growing at each beat until the full motion.
+  Each cause is logged once as a ``logging`` warning (logger
+  ``retempo.perform``) and a ``warning`` entry of :attr:`Performer.log`.
+- **Near-duplicate beats.** A beat less than 10 % of the predicted interval
+  after the previous one (before a tempo is known, of the source's median
+  beat interval) is a double trigger: it is merged into the previous beat
+  (logged, ``merged``) and changes nothing. Beats that do not go forward
+  are an error.
+- **Clock.** Commands before the first beat do not move the performance
+  clock (nothing is planned yet). While dancing, a command more than
+  ``max(1 s, 4 predicted intervals)`` ahead of the clock (the last command or
+  beat) is a clock error: it returns the posture at the clock and does not
+  advance it (logged, ``clamped command``), so the next beats go on.
 - **Beats that stop.** With no beat for more than 2 predicted intervals the
   performer decelerates by slowing its clock smoothly to a halt
   (``theta(sigma(t))`` with ``sigma' `` falling from 1 to 0 by a quintic, so
   velocities only shrink), then moves rest-to-rest (quintic, within the
-  limits) to the posture of the last keypose passed and holds it. Later beats
-  are logged and ignored (make a new Performer to start again). At the end of
-  the motion it decelerates the same way into the final posture.
+  limits) to the posture of the last keypose passed and holds it (stop
+  reason ``"beats stopped"``). Later beats are logged and ignored (make a
+  new Performer to start again). At the end of the motion it decelerates the
+  same way into the final posture (``"motion ended"``).
+- **Looping** (``loop=True``). The take repeats for as long as beats come:
+  with ``P = floor(beats in the take) - 1``, each pass after the first plays
+  beats ``[lo, lo + P)`` of the take, its first beat blending the take's
+  continuation past ``lo + P`` into its start with the quintic ``alpha``
+  (C2). The hierarchy is fitted once on a few passes; later passes re-use
+  its second period. Only the beats stopping end a looped performance.
 """
 
 from __future__ import annotations
 
 import bisect
 import json
+import logging
 import math
 import os
 from collections.abc import Iterator
@@ -57,7 +98,7 @@ from ._plan import resolve
 from ._validate import FloatArray, as_float_array, check_finite, int_at_least, positive_scalar
 from .errors import RetempoError
 from .limits import JointLimits
-from .scale import _boundaries, _keypose_beats, _sample_weights, keypose_hierarchy
+from .scale import _boundaries, _interp_rows, _keypose_beats, _sample_weights, keypose_hierarchy
 from .trajectory import JointTrajectory, atomic_write_text
 
 __all__ = ["Performer", "demo_perform", "perform_cli"]
@@ -67,6 +108,14 @@ _TREND = 4  # intervals used for the tempo trend
 _MISS = 2.0  # predicted intervals without a beat before stopping
 _MARGINS = (0.15, 0.3, 0.45)  # escalating attenuation of a new plan
 _SPANS = (0.5, 1.0, 1.5, 2.0)  # transition lengths tried [predicted intervals]
+_MERGE = 0.1  # a beat closer than this share of the interval is merged into the last
+_AGREE = 1e-9  # plans this close (rad, share of the limits) need no transition check
+_JUMP, _JUMP_S = 4.0, 1.0  # a command this far ahead of the clock [intervals, s] is clamped
+_CENTRE_ROOM = 0.1  # centre poses of degraded plans stay this share of the range inside
+_EASE = (0.5, 0.25, 0.0)  # shares of a timing correction tried when a full one fails
+_POS_MARGIN = 1e-6  # position margin [share of the range] of plans that relax it
+
+_logger = logging.getLogger(__name__)
 
 
 def _alpha(x: float) -> tuple[float, float, float]:
@@ -109,10 +158,15 @@ class _Hold:
 
 
 class _PlanPiece:
-    def __init__(self, scaled: Any, start: float, end: float) -> None:
+    """A kernel result over [start, end]. ``shift`` [beats]: motion beat =
+    hierarchy beat + shift (a looped take reuses the hierarchy's periods)."""
+
+    def __init__(self, scaled: Any, start: float, end: float, shift: int = 0) -> None:
         self.s = scaled
         self.start = start
         self.end = end
+        self.shift = shift
+        self.times = np.zeros(0)  # target times [s] of motion beats 0, 1, ...
         self._buf = np.zeros(1)
 
     def at(self, t: float, nu: int) -> FloatArray:
@@ -122,6 +176,30 @@ class _PlanPiece:
 
     def upto(self, t: FloatArray, orders: int) -> list[FloatArray]:
         return list(self.s.evaluate_orders(np.ascontiguousarray(t, dtype=float), orders))
+
+
+class _Squeezed:
+    """``c + beta (theta - c)`` per joint of a plan: the motion drawn toward the
+    centre pose ``c``; velocity and acceleration scale by ``beta`` exactly, and
+    positions stay in any range that holds ``c`` and the bounds of the
+    original scaled toward ``c``."""
+
+    def __init__(self, plan: Any, c: FloatArray, beta: FloatArray, fade: bool = False) -> None:
+        self.plan = plan
+        self.s, self.start, self.end, self.shift = plan.s, plan.start, plan.end, plan.shift
+        self.times = plan.times
+        self.c, self.beta, self.fade = c, beta, fade
+        self.offset = (1.0 - beta) * c
+
+    def at(self, t: float, nu: int) -> FloatArray:
+        g = self.plan.at(t, nu) * self.beta
+        return g + self.offset if nu == 0 else g
+
+    def upto(self, t: FloatArray, orders: int) -> list[FloatArray]:
+        g = self.plan.upto(t, orders)
+        out = [x * self.beta for x in g]
+        out[0] += self.offset
+        return out
 
 
 class _Blend:
@@ -282,6 +360,8 @@ class Performer:
             weights, so :meth:`stream` reproduces the offline result).
         check_oversample: Density of the performer's own limit checks, in
             points per control period.
+        loop: Repeat the take for as long as beats come (see the module
+            documentation); the motion never ends, only the beats can stop.
     """
 
     def __init__(
@@ -303,6 +383,7 @@ class Performer:
         oversample: int = 2,
         segments_per_beat: int = 4,
         check_oversample: int = 2,
+        loop: bool = False,
     ) -> None:
         for name, value in (
             ("levels", levels),
@@ -316,6 +397,8 @@ class Performer:
         margin = float(margin)
         if not 0.0 < margin < 1.0:
             raise RetempoError(f"margin: must be in (0, 1), got {margin!r}")
+        if not isinstance(loop, (bool, np.bool_)):
+            raise RetempoError(f"loop: expected True or False, got {loop!r}")
         plan = resolve(trajectory, beats, speed=1.0, robot=robot, limits=limits, rate=rate)
         self._plan = plan
         self.rate: float = plan.rate
@@ -325,6 +408,7 @@ class Performer:
         self.lookahead_beats = int(lookahead_beats)
         self.count_in = int(count_in)
         self.margin = margin
+        self.loop = bool(loop)
         self._blend = positive_scalar("blend", blend)
         self._oversample = int(oversample)
         self._per_beat = int(segments_per_beat)
@@ -336,6 +420,14 @@ class Performer:
         self._vel = np.ascontiguousarray(lim.velocity)
         self._acc = None if lim.acceleration is None else np.ascontiguousarray(lim.acceleration)
         self._orders = 2 if self._acc is None else 3  # derivatives the checks need
+        # Centre poses of degraded plans stay this far inside the position range.
+        span = lim.upper - lim.lower
+        self._inner = np.where(np.isfinite(span), _CENTRE_ROOM * span, 0.0)
+        self._pos_room = np.where(np.isfinite(span), _POS_MARGIN * span, 0.0)
+        # Transitions are convex combinations of two pieces' positions, each
+        # within the range: only their velocity and acceleration are checked.
+        self._free_lo = np.full(len(plan.scaled), -np.inf)
+        self._free_hi = np.full(len(plan.scaled), np.inf)
         # The hierarchy and reference, fitted once, exactly as scale() does.
         q = plan.source_columns()
         u_all = np.asarray(plan.source.to_beats(plan.trajectory.times), dtype=float)
@@ -344,24 +436,43 @@ class Performer:
         keep = (u_all >= origin - 1e-9) & (u_all <= math.ceil(hi - 1e-9) + 1e-9)
         u, q = u_all[keep], q[keep]
         kp = _keypose_beats(keyposes, plan, plan.source_columns())
-        w = _sample_weights(u, kp, int(levels), positive_scalar("window", window), sparse)
+        self._period: int | None = None
+        kp_h, hi_h = kp, hi
+        if self.loop:
+            period = math.floor(hi - lo + 1e-9) - 1
+            if period < 1:
+                raise RetempoError(
+                    f"loop: the motion covers {hi - lo:.3g} beats; looping needs at least 2 "
+                    "(one to play, one to blend back into the start)"
+                )
+            passes = 2 + math.ceil((self.lookahead_beats + 8) / period)
+            u, q, kp_h = _looped(u, q, kp, lo, period, passes)
+            self._period, hi_h = period, lo + passes * period
+        w = _sample_weights(u, kp_h, int(levels), positive_scalar("window", window), sparse)
         rest = plan.held[plan.scaled_columns] if robot is not None else np.mean(q, axis=0)
         hier, _, self._ref, self._ref_origin, self._ref_spacing = keypose_hierarchy(
-            u, q, kp, int(levels), origin, w, rest, lim
+            u, q, kp_h, int(levels), origin, w, rest, lim
         )
         self._layers = [np.ascontiguousarray(layer.coefficients) for layer in hier.layers]
         self._origin, self._spacing = hier.origin, hier.spacing
-        self._u_range = (float(lo), float(hi))
+        self._u_range = (float(lo), math.inf if self.loop else float(hi))
+        """Motion beats the performance can play (a looped take has no end)."""
+        self._h_range = (float(lo), float(hi_h))
         self.keypose_beats: FloatArray = kp
-        """Keyposes as motion beat parameters."""
+        """Keyposes as motion beat parameters (of one pass when looping)."""
+        self._kp_h = kp_h
+        self._source_interval = float(np.median(np.diff(plan.source.times)))
         self._held = plan.held.copy()
         self._cols = plan.scaled_columns
         start = np.asarray(hier(np.array([lo])), dtype=float).reshape(-1)
         self._start_posture = np.clip(start, lim.lower, lim.upper)
         self.log: list[dict[str, Any]] = []
-        """Events in order: ``beat`` (heard vs predicted time), ``replan`` (time,
-        beat, old/new predicted beat times, transition), ``adjustment``
-        (attenuation, lengthened or refused transitions), ``stop``."""
+        """Events in order: ``beat`` (heard vs predicted time; ``merged`` for a
+        near-duplicate), ``replan`` (time, beat, old/new predicted beat times,
+        transition, ``degraded`` joints), ``adjustment`` (attenuation, degraded
+        plans, lengthened or refused transitions, clamped commands),
+        ``warning`` (once per cause, also sent to the ``retempo.perform``
+        logger), ``stop``."""
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -373,13 +484,17 @@ class Performer:
         self._starts: list[float] = [-math.inf]
         self._pieces: list[Any] = [_Hold(self._start_posture)]
         self._now = -math.inf
+        self._early = -math.inf  # the latest command time before the first beat
+        self._clamped = False  # whether the last command was clamped
         self._stop_at: float | None = None
         self._stop_d = 0.0
         self._stop_reason = ""
         self._stopped = False
+        self._paused = False  # held after a plan ran out; the next beat re-enters
         self._rest_time = math.inf
         self._predicted: list[float] = []
-        self._plan_piece: _PlanPiece | None = None
+        self._plan_piece: Any = None
+        self._warned: set[str] = set()
         self.log = []
 
     @property
@@ -397,6 +512,14 @@ class Performer:
         """Whether the performer has stopped (beats stopped or the motion ended)."""
         return self._stopped
 
+    def _warn(self, cause: str, message: str) -> None:
+        """One ``logging`` warning (and one ``warning`` log entry) per cause."""
+        if cause in self._warned:
+            return
+        self._warned.add(cause)
+        _logger.warning("%s", message)
+        self.log.append({"kind": "warning", "cause": cause, "detail": message})
+
     # -------------------------------------------------------------- prediction
 
     def _intervals(self, n: int) -> FloatArray:
@@ -406,6 +529,8 @@ class Performer:
         h = self._heard[first:]
         # A handful of values: plain floats beat array calls here.
         d = [b - a for a, b in zip(h[:-1], h[1:], strict=True)]
+        if not d:
+            return np.full(n, self._source_interval)
         if len(d) == 1:
             return np.full(n, d[0])
         # Least-squares line through (k, d[k]), in closed form.
@@ -442,15 +567,54 @@ class Performer:
         pred = heard[-1] + np.cumsum(self._intervals(n_more))
         return np.concatenate([heard, pred]), pred
 
-    def _make_plan(self, b: int, margin: float) -> tuple[_PlanPiece, FloatArray] | None:
+    def _make_plan(
+        self,
+        b: int,
+        margin: float,
+        complete: bool = False,
+        lam: float = 1.0,
+        old_times: FloatArray | None = None,
+    ) -> tuple[_PlanPiece, FloatArray, bool] | None:
+        """The kernel's plan for motion beat ``b`` at ``margin``: ``(piece,
+        predicted beat times, feasible)``, or None when the kernel fails or
+        the window is too short. With ``complete`` the plan keeps ``margin``
+        of the velocity and acceleration limits only (positions need none
+        for transitions, see :meth:`_transition_ok`; they keep
+        ``_POS_MARGIN`` of the range) and an infeasible plan is finished
+        (every segment searched). With ``lam < 1`` the target times are
+        ``old_times + lam (heard and predicted - old_times)`` (and later
+        ones follow the heard tempo from there)."""
         lo, hi = self._u_range
         u0 = max(lo, float(b) - 0.5)
         u1 = min(hi, float(b + self.lookahead_beats + 1))
         if u1 - u0 < 0.5:
             return None
         times, pred = self._target_times(int(math.ceil(u1 - 1e-9)) + 2)
-        bounds = _boundaries(u0, u1, self._blend, self._per_beat)
-        layers, origin, ref, ref_origin = self._window(u0, u1)
+        if lam < 1.0 and old_times is not None:
+            k = min(times.size, old_times.size)
+            eased = times.copy()
+            eased[:k] = old_times[:k] + lam * (times[:k] - old_times[:k])
+            eased[k:] += eased[k - 1] - times[k - 1]
+            pred = eased[times.size - pred.size :]
+            times = eased
+        full = times
+        shift = 0
+        if self._period is not None:
+            # A later pass of a looped take plays the hierarchy's second period.
+            p = self._period
+            shift = max(0, math.floor((u0 - lo - p) / p)) * p
+            times = times[shift:]
+        h0, h1 = u0 - shift, u1 - shift
+        bounds = _boundaries(h0, h1, self._blend, self._per_beat)
+        layers, origin, ref, ref_origin = self._window(h0, h1)
+        vel, acc, kernel_margin = self._vel, self._acc, margin
+        if complete:
+            # The kernel applies one margin to every limit: the velocity and
+            # acceleration limits passed carry the plan's margin instead.
+            kernel_margin = _POS_MARGIN
+            keep = (1.0 - margin) / (1.0 - _POS_MARGIN)
+            vel = self._vel * keep
+            acc = None if self._acc is None else self._acc * keep
         try:
             scaled = _core.scale_layers(
                 layers,
@@ -461,23 +625,23 @@ class Performer:
                 self._ref_spacing,
                 self._lo_b,
                 self._hi_b,
-                self._vel,
-                self._acc,
+                vel,
+                acc,
                 bounds,
                 np.ascontiguousarray(times),
                 self.rate,
                 self._oversample,
-                margin,
+                kernel_margin,
                 self._blend,
-                # An infeasible plan is dropped: no need to finish it.
-                fail_fast=True,
+                # An infeasible plan is degraded from its complete search.
+                fail_fast=not complete,
             )
         except RetempoError as exc:
             self.log.append(
                 {"kind": "adjustment", "action": "plan failed", "beat": b, "detail": str(exc)}
             )
             return None
-        if not scaled.feasible:
+        if not scaled.feasible and not complete:
             self.log.append(
                 {
                     "kind": "adjustment",
@@ -487,9 +651,58 @@ class Performer:
                     f"with margin {margin:g}",
                 }
             )
-            return None
-        span = scaled.beat_times(np.array([u0, u1]))
-        return _PlanPiece(scaled, float(span[0]), float(span[1])), pred
+        span = scaled.beat_times(np.array([h0, h1]))
+        piece = _PlanPiece(scaled, float(span[0]), float(span[1]), shift)
+        piece.times = full
+        return piece, pred, scaled.feasible
+
+    def _degrade(self, plan: _PlanPiece, margin: float) -> tuple[Any, list[dict[str, Any]]]:
+        """An infeasible kernel result (the segments it could not fix are at
+        detail level 0) made to keep the limits: each joint that still
+        exceeds them is drawn toward a centre pose ``c`` (the middle of its
+        range over the plan, kept inside the limits) by ``c + beta (theta -
+        c)``, with ``beta`` from the measured extremes (with the overshoot
+        bound between samples) so that velocity and acceleration stay within
+        ``(1 - margin)`` of the limits and positions within the range.
+        Returns the piece and one record per drawn joint."""
+        h = 1.0 / (self.rate * self._check)
+        n = max(3, int(math.ceil((plan.end - plan.start) / h)) + 1)
+        g = plan.upto(np.linspace(plan.start, plan.end, n), self._orders)
+        q, eq = g[0], _slack(g[0])
+        q_min, q_max = np.min(q - eq, axis=0), np.max(q + eq, axis=0)
+        beta = np.ones(q.shape[1])
+        kinds: list[list[str]] = [[] for _ in range(q.shape[1])]
+        lo, hi = self._lo_b + self._pos_room, self._hi_b - self._pos_room
+        c = np.clip(0.5 * (q_min + q_max), self._lo_b + self._inner, self._hi_b - self._inner)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for bad, room, reach in (
+                (q_min < lo, c - lo, c - q_min),
+                (q_max > hi, hi - c, q_max - c),
+            ):
+                b = np.where(bad, room / reach, 1.0)
+                for j in np.flatnonzero(b < beta):
+                    kinds[j].append("position")
+                beta = np.minimum(beta, b)
+            rates = [(np.max(np.abs(g[1]) + _slack(g[1]), axis=0), self._vel, "velocity")]
+            if self._acc is not None:
+                rates.append(
+                    (np.max(np.abs(g[2]) + _slack(g[2]), axis=0), self._acc, "acceleration")
+                )
+            for peak, limit, kind in rates:
+                b = np.where(peak > (1.0 - margin) * limit, (1.0 - margin) * limit / peak, 1.0)
+                for j in np.flatnonzero(b < 1.0):
+                    kinds[j].append(kind)
+                beta = np.minimum(beta, b)
+        beta = np.clip(np.nan_to_num(beta, nan=0.0), 0.0, 1.0)
+        drawn = np.flatnonzero(beta < 1.0)
+        records = [
+            {"joint": self.scaled_joints[j], "beta": float(beta[j]), "centre": float(c[j]),
+             "limits": kinds[j]}
+            for j in drawn
+        ]  # fmt: skip
+        if not drawn.size:
+            return plan, records
+        return _Squeezed(plan, np.where(beta < 1.0, c, 0.0), beta), records
 
     def _window(self, u0: float, u1: float) -> tuple[list[FloatArray], float, FloatArray, float]:
         """The coefficient rows of the layers and the reference that cover
@@ -508,40 +721,29 @@ class Performer:
         ref = self._ref[max(0, r0) : max(0, r0) + rows]
         return layers, origin, ref, self._ref_origin + max(0, r0) * self._ref_spacing
 
-    def _ok(self, piece: Any, t0: float, t1: float) -> bool:
+    def _ok(self, piece: Any, t0: float, t1: float, positions: bool = True) -> bool:
         """Whether ``piece`` keeps every limit on [t0, t1] in continuous time
         (see :meth:`_within`)."""
         if t1 <= t0:
             return True
         h = 1.0 / (self.rate * self._check)
         n = max(3, int(math.ceil((t1 - t0) / h)) + 1)
-        return self._within(piece.upto(np.linspace(t0, t1, n), self._orders))
+        return self._within(piece.upto(np.linspace(t0, t1, n), self._orders), positions)
 
-    def _within(self, g: list[FloatArray]) -> bool:
+    def _within(self, g: list[FloatArray], positions: bool = True) -> bool:
         """Whether derivatives ``g`` (position, velocity and, when limited,
         acceleration) sampled on a grid keep every limit in continuous time:
         the possible overshoot between grid points (max|g''| h^2 / 8, g''
         from second differences, doubled) is added."""
-
-        def slack(g: FloatArray) -> FloatArray:
-            # 2 * h^2/8 * |g''| per point (ends take their neighbour's), then
-            # the largest over each point and its two neighbours.
-            c = np.empty_like(g)
-            np.abs(g[2:] - 2.0 * g[1:-1] + g[:-2], out=c[1:-1])
-            c[1:-1] *= 0.25
-            c[0], c[-1] = c[1], c[-2]
-            out = c.copy()
-            np.maximum(out[1:], c[:-1], out=out[1:])
-            np.maximum(out[:-1], c[1:], out=out[:-1])
-            return out
-
-        q, eq = g[0], slack(g[0])
-        if np.any(q + eq > self._hi_b + 1e-12) or np.any(q - eq < self._lo_b - 1e-12):
+        q, eq = g[0], _slack(g[0])
+        if positions and (
+            np.any(q + eq > self._hi_b + 1e-12) or np.any(q - eq < self._lo_b - 1e-12)
+        ):
             return False
-        if np.any(np.abs(g[1]) + slack(g[1]) > self._vel * (1.0 - 1e-9)):
+        if np.any(np.abs(g[1]) + _slack(g[1]) > self._vel * (1.0 - 1e-9)):
             return False
         return self._acc is None or not np.any(
-            np.abs(g[2]) + slack(g[2]) > self._acc * (1.0 - 1e-9)
+            np.abs(g[2]) + _slack(g[2]) > self._acc * (1.0 - 1e-9)
         )
 
     def _transition_ok(self, trial: _Blend, t: FloatArray, old: list[Any], new: list[Any]) -> bool:
@@ -550,7 +752,19 @@ class Performer:
         its end), given both pieces' derivatives there."""
         # The blend and its check in one pass in the core (as _within would).
         return _core.blend_within(
-            t, trial.t0, trial.d, old, new, self._lo_b, self._hi_b, self._vel, self._acc
+            t, trial.t0, trial.d, old, new, self._free_lo, self._free_hi, self._vel, self._acc
+        )
+
+    def _agree(self, old: list[FloatArray], new: list[FloatArray]) -> bool:
+        """Whether two pieces sampled over a transition are the same motion
+        (to ``_AGREE`` of the limits): the transition is then the new plan
+        itself, which the kernel has checked."""
+        if np.max(np.abs(old[0] - new[0])) > _AGREE:
+            return False
+        if np.any(np.max(np.abs(old[1] - new[1]), axis=0) > _AGREE * self._vel):
+            return False
+        return self._acc is None or not np.any(
+            np.max(np.abs(old[2] - new[2]), axis=0) > _AGREE * self._acc
         )
 
     def _active(self, t: float) -> Any:
@@ -564,42 +778,88 @@ class Performer:
 
     def _replan(self, b: int, now: float) -> None:
         first = self._plan_piece is None
+        from_rest = first or self._paused
         old = self._active(now)
         old_pred = list(self._predicted)
+        old_times = None if first else self._plan_piece.times
         interval = float(self._intervals(1)[0])
         attempts = 0
-        for margin in (self.margin, *(m for m in _MARGINS if m > self.margin)):
-            made = self._make_plan(b, margin)
+        # The plan for the heard beats, attenuated further (larger margins),
+        # then (when no transition to it keeps the limits, as when a beat
+        # is far from its prediction) plans that correct the timing only
+        # partly: their target times move a share ``lam`` of the way from
+        # the current plan's to the heard ones, and later beats correct the
+        # rest.
+        schedule = [(1.0, m) for m in (self.margin, *(m for m in _MARGINS if m > self.margin))]
+        if not from_rest:
+            schedule += [(lam, self.margin) for lam in _EASE]
+        # From rest the transition may be longer: the posture held has no end.
+        span_list = _SPANS + (3.0,) if from_rest else _SPANS
+        raw: _PlanPiece | None = None  # an infeasible kernel result, degraded per margin
+        raw_lam = None
+        base = None  # the first plan tried: the one a fade-in draws toward the pose held
+        for lam, margin in schedule:
             attempts += 1
-            if made is None:
-                break  # more attenuation cannot make an infeasible plan feasible
-            new, pred = made
+            degraded: list[dict[str, Any]] = []
+            if raw is None or raw_lam != lam:
+                raw = None
+                made = self._make_plan(b, margin, lam=lam, old_times=old_times)
+                if made is None:
+                    continue
+                new, pred, feasible = made
+                if not feasible:
+                    # Degrade instead of freezing: the complete search with the
+                    # position margin relaxed, then (if that is infeasible too)
+                    # the joints it could not fix drawn toward a centre pose.
+                    made = self._make_plan(b, margin, True, lam=lam, old_times=old_times)
+                    if made is None:
+                        continue
+                    new, pred, feasible = made
+                    if not feasible:
+                        raw, raw_lam = new, lam
+            if raw is not None:
+                new, degraded = self._degrade(raw, margin)
             if first:
                 # Start from rest at the start posture, blending into the motion
                 # from its first beat on (C2, like every re-plan).
                 now = max(now, new.start)
-            t_end = min(old.end, new.end)
-            spans = [d for d in (min(s * interval, t_end - now) for s in _SPANS) if d > 1e-3]
-            if not spans:
-                continue
-            # Transition lengths are multiples of the shortest: on one grid
-            # through all their ends, each checks a prefix of the same samples
-            # of both pieces. A length cut short by a plan's end gets its own.
-            unit = _SPANS[0] * interval
-            pair = _OnGrid(
-                old, new, now, unit / math.ceil(unit * self.rate * self._check), self._orders
-            )
-            for d in spans:
-                trial = _Blend(old, new, now, d)
-                k = d / pair.h
-                # The kernel has checked the plan itself in continuous time
-                # (it is feasible, or it would be None): only the transition.
-                if abs(k - round(k)) < 1e-6:
-                    ok = self._transition_ok(trial, *pair.first(max(3, round(k) + 1)))
-                else:
-                    ok = self._ok(trial, now, now + d)
-                if ok:
-                    self._commit(b, now, trial, pred, old_pred, d, margin, attempts)
+            if base is None:
+                base = (new, pred, degraded, margin)
+            d = self._switch(old, new, now, interval, span_list, from_rest, raw is None)
+            if d is not None:
+                self._commit(b, now, _Blend(old, new, now, d), pred, old_pred, d, margin,
+                             attempts, degraded, lam)  # fmt: skip
+                return
+        # Fading in: from rest (or a faded plan), the plan drawn toward the
+        # posture held, c + beta (theta - c), beta growing beat by beat.
+        inner = old.new if isinstance(old, _Blend) else old
+        fading = isinstance(inner, _Squeezed) and inner.fade
+        if base is not None and (from_rest or fading):
+            new, pred, degraded, margin = base
+            if fading:
+                c, b0 = inner.c, float(inner.beta[0])
+                betas = sorted({min(1.0, b0 + x) for x in (0.5, 0.25, 0.1)} | {b0}, reverse=True)
+            else:
+                c, betas = inner.at(now, 0), [0.5, 0.25, 0.1, 0.05]
+            for beta in betas:
+                attempts += 1
+                faded = new if beta >= 1.0 else _Squeezed(new, c, np.full(c.size, beta), fade=True)
+                d = self._switch(old, faded, now, interval, span_list, from_rest, False)
+                if d is not None:
+                    self._commit(b, now, _Blend(old, faded, now, d), pred, old_pred, d,
+                                 margin, attempts, degraded, 1.0)  # fmt: skip
+                    if beta < 1.0:
+                        self.log.append(
+                            {
+                                "kind": "adjustment",
+                                "action": "faded",
+                                "time": now,
+                                "beat": b,
+                                "beta": beta,
+                                "detail": f"the plan drawn toward the posture held: "
+                                f"amplitude x{beta:g}, growing at the next beats",
+                            }
+                        )
                     return
         self.log.append(
             {
@@ -611,6 +871,61 @@ class Performer:
                 "keeping the current plan",
             }
         )
+        self._warn(
+            "kept plan",
+            f"performer: no transition to beat {b} at {now:.3f} s kept the limits; it keeps "
+            "the current plan (and pauses at its end unless a later beat re-plans)",
+        )
+        if self._paused:
+            # Held: only the beats stopping ends the performance.
+            self._stop_at = self._heard[-1] + _MISS * float(self._intervals(1)[0])
+            self._stop_d = float(self._intervals(1)[0])
+            self._stop_reason = "beats stopped"
+        elif self._plan_piece is not None and not self._stopped:
+            self._schedule_stop(self._plan_piece)
+
+    def _switch(
+        self,
+        old: Any,
+        new: Any,
+        now: float,
+        interval: float,
+        span_list: tuple[float, ...],
+        from_rest: bool,
+        agree: bool,
+    ) -> float | None:
+        """The shortest transition length [s] from ``old`` to ``new`` at
+        ``now`` that keeps the limits, or None. With ``agree``, plans that are
+        the same motion switch without a check."""
+        t_end = min(old.end, new.end)
+        spans = [d for d in (min(s * interval, t_end - now) for s in span_list) if d > 1e-3]
+        if not spans:
+            return None
+        if t_end - now > spans[-1] + 1e-3 and not from_rest:
+            spans.append(t_end - now)  # all that is left of the current plan
+        # Transition lengths are multiples of the shortest: on one grid
+        # through all their ends, each checks a prefix of the same samples
+        # of both pieces. A length cut short by a plan's end gets its own.
+        unit = _SPANS[0] * interval
+        pair = _OnGrid(
+            old, new, now, unit / math.ceil(unit * self.rate * self._check), self._orders
+        )
+        for i, d in enumerate(spans):
+            trial = _Blend(old, new, now, d)
+            k = d / pair.h
+            # The kernel has checked the plan itself in continuous time (a
+            # degraded plan has been measured): only the transition.
+            if abs(k - round(k)) < 1e-6:
+                samples = pair.first(max(3, round(k) + 1))
+                # Beats where they were predicted: the plans agree, and the
+                # transition is the new plan (exactly the offline result).
+                if (i == 0 and agree and self._agree(*samples[1:])) or self._transition_ok(
+                    trial, *samples
+                ):
+                    return d
+            elif self._ok(trial, now, now + d, positions=False):
+                return d
+        return None
 
     def _commit(
         self,
@@ -622,10 +937,13 @@ class Performer:
         d: float | None,
         margin: float,
         attempts: int,
+        degraded: list[dict[str, Any]],
+        lam: float = 1.0,
     ) -> None:
         self._install(t0, piece)
         new = piece.new if isinstance(piece, _Blend) else piece
         self._plan_piece = new
+        self._paused = False
         self._predicted = [float(x) for x in pred]
         self.log.append(
             {
@@ -637,8 +955,43 @@ class Performer:
                 "transition": d,
                 "margin": margin,
                 "attempts": attempts,
+                "degraded": [r["joint"] for r in degraded],
+                "timing_share": lam,
             }
         )
+        if lam < 1.0:
+            self.log.append(
+                {
+                    "kind": "adjustment",
+                    "action": "eased timing",
+                    "time": t0,
+                    "beat": b,
+                    "detail": f"a full timing correction broke the limits: the plan moves its "
+                    f"beats {lam:g} of the way to the heard ones",
+                }
+            )
+        if degraded:
+            self.log.append(
+                {
+                    "kind": "adjustment",
+                    "action": "degraded",
+                    "time": t0,
+                    "beat": b,
+                    "joints": degraded,
+                    "detail": "no weighting meets the limits: "
+                    + ", ".join(
+                        f"{r['joint']} x{r['beta']:.3g} toward {r['centre']:.3g} rad "
+                        f"({'/'.join(r['limits'])})"
+                        for r in degraded
+                    ),
+                }
+            )
+            self._warn(
+                "degraded",
+                f"performer: beat {b}: no weighting of the layers meets the limits; "
+                "the joints that still exceed them are drawn toward a centre pose "
+                "(see the 'degraded' entries of Performer.log)",
+            )
         if margin > self.margin:
             self.log.append(
                 {
@@ -651,12 +1004,15 @@ class Performer:
             )
         self._schedule_stop(new)
 
-    def _schedule_stop(self, plan: _PlanPiece) -> None:
+    def _schedule_stop(self, plan: Any) -> None:
         """Where the performer decelerates if no further beat comes: after
         more than 2 predicted intervals, or in time to halt by the plan's end."""
         interval = float(self._intervals(1)[0])
         t_miss = self._heard[-1] + _MISS * interval
-        ends = plan.end >= plan.s.beat_times(np.array([self._u_range[1] - 1e-9]))[0] - 1e-9
+        ends = self._period is None and (
+            plan.end
+            >= plan.s.beat_times(np.array([self._u_range[1] - plan.shift - 1e-9]))[0] - 1e-9
+        )
         d = interval
         t_d = min(t_miss, plan.end - 0.5 * d)
         for _ in range(6):
@@ -668,7 +1024,10 @@ class Performer:
             t_d = min(t_miss, plan.end - 0.5 * d)
         self._stop_at = max(t_d, self._now if math.isfinite(self._now) else t_d)
         self._stop_d = d
-        self._stop_reason = "end of motion" if ends and t_d < t_miss else "beats stopped"
+        if t_d >= t_miss:
+            self._stop_reason = "beats stopped"
+        else:
+            self._stop_reason = "motion ended" if ends else "plan ran out"
 
     def _maybe_stop(self, t: float) -> None:
         if self._stopped or self._stop_at is None or t < self._stop_at:
@@ -677,19 +1036,40 @@ class Performer:
         src = self._active(t0)
         decel = _Decel(src, t0, d)
         self._install(t0, decel)
-        self._stopped = True
         halt = t0 + d
+        if self._stop_reason == "plan ran out":
+            # No re-plan kept the limits while beats still come: halt, hold
+            # the posture and re-enter the dance from rest at the next beat.
+            self._install(halt, _Hold(decel.at(halt, 0)))
+            self._paused = True
+            self._stop_at = None
+            self.log.append(
+                {
+                    "kind": "pause",
+                    "time": t0,
+                    "reason": "no re-plan kept the limits",
+                    "deceleration": d,
+                    "halt": halt,
+                }
+            )
+            self._warn(
+                "paused",
+                f"performer: at {t0:.3f} s the last plan ran out with no re-plan within the "
+                "limits: it halts and re-enters the dance from rest at the next beat",
+            )
+            return
+        self._stopped = True
         q0 = decel.at(halt, 0)
         target = q0
         kp_time = kp_beat = None
-        if self._stop_reason == "beats stopped" and self.keypose_beats.size:
+        if self._stop_reason != "motion ended" and self._kp_h.size:
             plan = self._plan_piece
             assert plan is not None
-            kp_t = plan.s.beat_times(self.keypose_beats)
+            kp_t = plan.s.beat_times(self._kp_h)
             passed = np.flatnonzero(kp_t <= decel.halt + 1e-9)
             if passed.size:
                 kp_time = float(kp_t[passed[-1]])
-                kp_beat = float(self.keypose_beats[passed[-1]])
+                kp_beat = float(self._kp_h[passed[-1]]) + plan.shift
                 target = np.clip(self._active(kp_time).at(kp_time, 0), self._lo_b, self._hi_b)
         dq = np.abs(target - q0)
         dur = float(np.max(1.875 * dq / (0.9 * self._vel)))
@@ -719,7 +1099,12 @@ class Performer:
 
     def push_beat(self, t: float) -> None:
         """A beat heard at music time ``t`` [s]: predict the coming beats and
-        re-plan from the current state."""
+        re-plan from the current state.
+
+        A beat closer to the previous one than 10 % of the predicted interval
+        (before a tempo is known, of the source's median beat interval) is a
+        double trigger: it is merged into the previous beat (logged as a
+        ``beat`` entry with ``merged``) and changes nothing."""
         if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)):
             raise RetempoError(f"t: expected a beat time in [s], got {t!r}")
         t = float(t)
@@ -729,6 +1114,27 @@ class Performer:
             raise RetempoError(
                 f"t: beats must go forward: {t:g} s is not after the last beat at "
                 f"{self._heard[-1]:g} s"
+            )
+        if self._heard:
+            gap = t - self._heard[-1]
+            tolerance = _MERGE * float(self._intervals(1)[0])
+            if gap < tolerance:
+                self.log.append(
+                    {"kind": "beat", "time": t, "index": None, "predicted": None, "error": None,
+                     "merged": self._heard[-1]}
+                )  # fmt: skip
+                self._warn(
+                    "merged beat",
+                    f"performer: a beat at {t:.6g} s came {gap:.3g} s after the previous one "
+                    f"(under {tolerance:.3g} s, 10 % of the beat interval): merged into it",
+                )
+                return
+        elif self._early > t + max(1.0, 2.0 * self._source_interval):
+            self._warn(
+                "commands before the music",
+                f"performer: command() reached {self._early:.6g} s before the first beat, "
+                f"heard at {t:.6g} s: the command clock is ahead of the beats; the "
+                "performance follows the beats",
             )
         now = max(t, self._now)
         self._maybe_stop(now)
@@ -752,13 +1158,55 @@ class Performer:
         self._now = now
         self._replan(b, now)
 
+    def _clock(self, t: float) -> float:
+        """The time a command at ``t`` is evaluated at, advancing the clock
+        re-plans start from. Before the first beat nothing is planned: the
+        clock stays. A command more than ``max(1 s, 4 predicted intervals)``
+        ahead of the clock while dancing is a clock error: it is clamped to
+        the clock (the robot is told to stay where it is), with a warning."""
+        t = float(t)
+        if not math.isfinite(t):
+            raise RetempoError(f"t: command time must be finite, got {t!r}")
+        if t <= self._now:
+            return t
+        if not self._heard:
+            self._early = max(self._early, t)
+            return t
+        ref = max(self._now, self._heard[-1])
+        # (the interval is only predicted for a step of more than _JUMP_S)
+        if (
+            not self._stopped
+            and t > ref + _JUMP_S
+            and t > ref + (jump := max(_JUMP_S, _JUMP * float(self._intervals(1)[0])))
+        ):
+            if not self._clamped:
+                self.log.append(
+                    {
+                        "kind": "adjustment",
+                        "action": "clamped command",
+                        "time": t,
+                        "clock": ref,
+                        "detail": f"command({t:.6g}) is {t - ref:.3g} s ahead of the clock "
+                        f"({ref:.6g} s); evaluated at the clock",
+                    }
+                )
+            self._clamped = True
+            self._warn(
+                "clock jump",
+                f"performer: command({t:.6g}) is {t - ref:.3g} s ahead of the performance "
+                f"clock ({ref:.6g} s, more than {jump:.3g} s): clamped to the clock; the "
+                "performance goes on with the next beats",
+            )
+            return ref
+        self._clamped = False
+        self._now = t
+        if self._stop_at is not None and t >= self._stop_at and not self._stopped:
+            self._maybe_stop(t)
+        return t
+
     def command(self, t: float) -> FloatArray:
         """Joint positions [rad] over :attr:`joint_names` at time ``t`` [s]."""
-        t = float(t)
-        if t > self._now:
-            self._now = t
-            if self._stop_at is not None and t >= self._stop_at and not self._stopped:
-                self._maybe_stop(t)
+        t = self._clock(t)
         piece = self._pieces[bisect.bisect_right(self._starts, t) - 1]
         out = self._held.copy()
         out[self._cols] = piece.at(t, 0)
@@ -766,15 +1214,17 @@ class Performer:
 
     def state(self, t: float) -> tuple[FloatArray, FloatArray]:
         """Positions [rad] and velocities [rad/s] over :attr:`joint_names` at ``t`` [s]."""
-        q = self.command(t)
+        t = self._clock(t)
         piece = self._pieces[bisect.bisect_right(self._starts, t) - 1]
+        q = self._held.copy()
+        q[self._cols] = piece.at(t, 0)
         v = np.zeros_like(q)
         v[self._cols] = piece.at(t, 1)
         return q, v
 
     def acceleration(self, t: float) -> FloatArray:
         """Accelerations [rad/s^2] over :attr:`joint_names` at ``t`` [s]."""
-        self.command(t)
+        t = self._clock(t)
         piece = self._pieces[bisect.bisect_right(self._starts, t) - 1]
         a = np.zeros(len(self.joint_names))
         a[self._cols] = piece.at(t, 2)
@@ -826,6 +1276,49 @@ class Performer:
         )
 
 
+def _slack(g: FloatArray) -> FloatArray:
+    """The possible overshoot between grid points of sampled ``g``: 2 * h^2/8
+    * |g''| per point (g'' from second differences; the ends take their
+    neighbour's), then the largest over each point and its two neighbours."""
+    c = np.empty_like(g)
+    np.abs(g[2:] - 2.0 * g[1:-1] + g[:-2], out=c[1:-1])
+    c[1:-1] *= 0.25
+    c[0], c[-1] = c[1], c[-2]
+    out = c.copy()
+    np.maximum(out[1:], c[:-1], out=out[1:])
+    np.maximum(out[:-1], c[1:], out=out[:-1])
+    return out
+
+
+def _looped(
+    u: FloatArray, q: FloatArray, kp: FloatArray, lo: float, period: int, passes: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Samples ``(u, q)`` [beats] of a take repeated ``passes`` times every
+    ``period`` beats from beat ``lo``, and its keyposes. Each later pass
+    starts with one beat that blends the take's continuation past
+    ``lo + period`` into its start, ``(1 - alpha) q(r + period) + alpha q(r)``
+    with the quintic ``alpha`` (C2: the joins have the take's own derivatives
+    up to the second); keyposes inside those beats are dropped."""
+    first = u < lo + period - 1e-9
+    us, qs = [u[first]], [q[first]]
+    body = (u >= lo - 1e-9) & (u < lo + period - 1e-9)
+    r = u[body]
+    x = np.clip(r - lo, 0.0, 1.0)
+    a = _alpha_many(x)[0][:, None]
+    join = np.where(
+        (x < 1.0)[:, None], (1.0 - a) * _interp_rows(r + period, u, q) + a * q[body], q[body]
+    )
+    kps = [kp[kp < lo + period - 1e-9]]
+    later = kp[(kp >= lo + 1.0) & (kp < lo + period - 1e-9)]
+    for k in range(1, passes):
+        us.append(r + k * period)
+        qs.append(join)
+        kps.append(later + k * period)
+    us.append(np.array([lo + passes * period]))
+    qs.append(_interp_rows(np.array([lo + period]), u, q))
+    return np.concatenate(us), np.concatenate(qs), np.concatenate(kps)
+
+
 # ------------------------------------------------------------------- CLI and demo
 
 
@@ -857,6 +1350,8 @@ def _report(performer: Performer, beat_times: FloatArray, traj: JointTrajectory)
         "replans": len(replans),
         "adjustments": [e for e in performer.log if e["kind"] == "adjustment"],
         "stops": [e for e in performer.log if e["kind"] == "stop"],
+        "pauses": [e for e in performer.log if e["kind"] == "pause"],
+        "warnings": [e["detail"] for e in performer.log if e["kind"] == "warning"],
         "beat_prediction_error_s": {
             "median_abs": float(np.median(np.abs(errors))) if errors else None,
             "max_abs": float(np.max(np.abs(errors))) if errors else None,
@@ -899,10 +1394,12 @@ def perform_cli(
     output: str,
     report: str | None,
     render: str | None,
+    loop: bool = False,
 ) -> dict[str, Any]:
     """``retempo perform``: perform MOTION on ROBOT to the beats of ``audio``
     (tracked) or ``beats_file``; write the commanded trajectory (and a JSON
-    report, and a video). Returns the report."""
+    report, and a video). ``loop`` repeats the take to fill a longer song
+    (:class:`Performer` ``loop``). Returns the report."""
     from . import beats as beats_mod
     from .cli import _source_beats, _source_trajectory
     from .robots import load_robot
@@ -917,7 +1414,7 @@ def perform_cli(
     robot = load_robot(robot_name)
     traj, mocap = _source_trajectory(motion_path, skeleton, fps, robot)
     source = _source_beats(traj, mocap, source_bpm, source_beats)
-    performer = Performer(traj, source, robot=robot)
+    performer = Performer(traj, source, robot=robot, loop=loop)
     out = _stream_to_trajectory(performer, heard.times)
     out.save(output)
     data = _report(performer, heard.times, out)
