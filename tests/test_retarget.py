@@ -190,7 +190,10 @@ def test_report_limits(cmu_results, robots, name):
     for k, joint in enumerate(report.joint_names):
         i = robot.joint_index(joint)
         q = traj.positions[:, i]
-        at = (q <= robot.limits.lower[i] + 1e-6) | (q >= robot.limits.upper[i] - 1e-6)
+        # Retargets keep LIMIT_ROOM of the range inside the limits.
+        span = robot.limits.upper[i] - robot.limits.lower[i]
+        tol = 1e-6 + (1e-4 * span if np.isfinite(span) else 0.0)
+        at = (q <= robot.limits.lower[i] + tol) | (q >= robot.limits.upper[i] - tol)
         np.testing.assert_array_equal(report.limit_reached[:, k], at)
     with pytest.raises(RetempoError, match="side"):
         report.arm_limited("middle")

@@ -605,6 +605,20 @@ class RetargetReport:
 # -- main ---------------------------------------------------------------------------------
 
 
+LIMIT_ROOM = 1e-4
+"""Relative distance [of each joint's range] that retargeted joints keep from
+their position limits: a pose the human reaches beyond the robot's range is
+held just inside it, so that scaling starts from a motion within its limits."""
+
+
+def keep_inside(q: FloatArray, lower: FloatArray, upper: FloatArray) -> FloatArray:
+    """``q`` [rad] (frames, joints) clipped into each joint's range shrunk by
+    :data:`LIMIT_ROOM` of its width at both ends (unbounded joints unchanged)."""
+    span = upper - lower
+    room = np.where(np.isfinite(span), LIMIT_ROOM * span, 0.0)
+    return np.clip(q, lower + room, upper - room)
+
+
 def retarget(
     motion: Motion,
     robot: Robot | str,
@@ -632,6 +646,9 @@ def retarget(
             ``rest_pose``. A robot that must keep its balance through a whole
             dance needs ``True`` (see :func:`balance_legs` for a trajectory
             that already exists, such as the output of :func:`retempo.scale`).
+
+    Every upper-body joint keeps :data:`LIMIT_ROOM` (1e-4) of its range away
+    from its position limits.
 
     Returns:
         A :class:`retempo.JointTrajectory` over ``robot.joint_names`` [rad] at the
@@ -665,6 +682,9 @@ def retarget(
     human = _human_geometry(motion, roles)
     kin = _Kinematics(robot)
     q, rep = _solve(kin, robot, human, iterations)
+    # The upper body, which scaling drives; held joints keep the rest pose.
+    cols = [robot.joint_names.index(n) for n in robot.upper_body]
+    q[:, cols] = keep_inside(q[:, cols], robot.limits.lower[cols], robot.limits.upper[cols])
     if balance:
         q = _balance(kin, robot, q, iterations)
     if motion.start_time == 0.0:
@@ -1263,7 +1283,10 @@ def _report(
     err[:, 4] = _angle(spine_robot, spine_human)
     cols = list(solved)
     qs = q[:, cols]
-    reached = (qs <= lower[cols] + _LIMIT_TOL) | (qs >= upper[cols] - _LIMIT_TOL)
+    span = upper[cols] - lower[cols]
+    # At the limit: within the room the final trajectory keeps from it.
+    tol = _LIMIT_TOL + np.where(np.isfinite(span), LIMIT_ROOM * span, 0.0)
+    reached = (qs <= lower[cols] + tol) | (qs >= upper[cols] - tol)
     jn = robot.joint_names
     return RetargetReport(
         segment_names=tuple(names),
