@@ -11,11 +11,13 @@ export PATH := $(abspath $(VENV))/bin:$(PATH)
 export CARGO_TERM_COLOR := never
 
 PLUGINS := $(wildcard plugins/*/pyproject.toml)
+# pip's own progress on a terminal, quiet in CI logs.
+PIP_PROGRESS := $(if $(CI),-q,)
 
 # Headless OpenGL for MuJoCo's offscreen renderer (EGL, with OSMesa as fallback).
 SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6
 
-.PHONY: install system-deps demo test test-rust test-python lint bench clean
+.PHONY: install system-deps demo test test-rust test-python lint bench corpus fuzz-limits clean
 
 system-deps:
 	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
@@ -32,16 +34,15 @@ $(VENV)/.deps: pyproject.toml $(PLUGINS)
 	$(MAKE) system-deps
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
-	$(PIP) install -q "maturin>=1.9,<2" "numpy>=1.24" "scipy>=1.10" "pluggy>=1.5" "click>=8.1" \
-		"matplotlib>=3.7" "pytest>=8" "hypothesis>=6.100" "ruff>=0.6" "mypy>=1.10" \
-		"setuptools>=77" "mujoco>=3.1" "pillow>=9.1" "imageio-ffmpeg>=0.5" \
-		"librosa>=0.10" "soundfile>=0.12" \
-		"toppra>=0.6" \
-		"tomli>=1.1; python_version < '3.11'"
+	@# One dependency list: pyproject.toml's `dev` extra, expanded here so
+	@# that the Rust extension is built once, below, without build isolation.
+	$(PY) tools/extras.py dev > $(VENV)/requirements-dev.txt
+	$(PIP) install $(PIP_PROGRESS) -r $(VENV)/requirements-dev.txt
 	touch $@
 
 install: $(VENV)/.deps
-	$(PIP) install -q --no-build-isolation --no-deps -e .
+	@echo "building the Rust extension (the first build takes about 3 minutes)"
+	$(PIP) install $(PIP_PROGRESS) --no-build-isolation --no-deps -e .
 	@# numba compiles librosa's kernels on first import; do it once here, not in a test.
 	$(PY) -c "import librosa.feature, librosa.onset, librosa.beat"
 	$(if $(PLUGINS),$(PIP) install -q --no-build-isolation $(foreach p,$(PLUGINS),-e $(dir $(p))))
@@ -60,15 +61,29 @@ test-python:
 lint: $(VENV)/.deps
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets -- -D warnings
-	$(VENV)/bin/ruff check python tests benches plugins
-	$(VENV)/bin/ruff format --check python tests benches plugins
+	$(VENV)/bin/ruff check python tests benches plugins tools
+	$(VENV)/bin/ruff format --check python tests benches plugins tools
 	$(PY) -m mypy.stubtest retempo._core --allowlist stubtest-allowlist.txt
+
+# 10^6 random scaling problems through the exact verifier and a 64x dense check.
+fuzz-limits:
+	RETEMPO_FUZZ_CASES=$${RETEMPO_FUZZ_CASES:-1000000} cargo test -p retempo-core --release \
+		--test fuzz_limits -- --ignored --nocapture fuzz_limits_full
+
+# Every take of ../shared/data on every bundled robot at five speeds, both beat sources.
+CORPUS_OUT ?= out/corpus/corpus.csv
+corpus: install
+	$(VENV)/bin/retempo batch --data ../shared/data --robot hrp2 --robot jvrc1 \
+		--robot ../shared/robots/hrp4c/HRP4Cmain.urdf \
+		--speed 0.5 --speed 1.0 --speed 1.2 --speed 1.5 --speed 2.0 \
+		--beats motion --beats 120bpm -o $(CORPUS_OUT)
 
 bench: install
 	$(PY) benches/bench_bspline.py
 	$(PY) benches/bench_mocap.py
 	$(PY) benches/bench_scale.py
-	@if [ -f benches/bench_perform.py ]; then $(PY) benches/bench_perform.py; fi
+	$(PY) benches/bench_perform.py
+	$(PY) benches/bench_corpus.py
 
 clean:
 	rm -rf $(VENV) target

@@ -1037,6 +1037,7 @@ def compare_cmd(
 @click.option("-o", "--output", required=True, type=trajectory_type, help="Commanded trajectory.")
 @click.option("--report", "report_path", type=report_type, help="JSON report.")
 @click.option("--render", "render_path", type=render_type, help="Video (.mp4 has the song).")
+@click.option("--loop", is_flag=True, help="Repeat the take (C2 join) to fill a longer song.")
 def perform_cmd(
     motion: str,
     skeleton: str | None,
@@ -1049,6 +1050,7 @@ def perform_cmd(
     output: str,
     report_path: str | None,
     render_path: str | None,
+    loop: bool,
 ) -> None:
     """Follow live beats (from a song or a beat file) with MOTION on ROBOT,
     re-planning at every beat within the joint limits."""
@@ -1074,7 +1076,7 @@ def perform_cmd(
         heard = beat_sources.from_file(beats_file)  # type: ignore[arg-type]
     traj, mocap = _source_trajectory(motion, skeleton, fps, robot)
     source = _source_beats(traj, mocap, source_bpm, source_grid)
-    performer = Performer(traj, source, robot=robot)
+    performer = Performer(traj, source, robot=robot, loop=loop)
     beat_times = np.asarray(heard.times, dtype=float)
     times, rows = [], []
     with _progress.step("performing", total=beat_times.size, unit="beats") as bar:
@@ -1110,3 +1112,12 @@ def perform_cmd(
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
+
+
+def _add_batch() -> None:
+    from .batch import batch_command
+
+    main.add_command(batch_command)
+
+
+_add_batch()
