@@ -538,7 +538,7 @@ def test_scale_lists_every_file_and_the_worst_keypose_error(tmp_path, files, mon
     lines = result.stdout.splitlines()
     assert lines[-4:] == [f"wrote {p}" for p in paths]
     assert all(p.exists() for p in paths)
-    err = np.degrees(json.loads(paths[1].read_text())["keypose_error"])
+    err = np.array(json.loads(paths[1].read_text())["keypose_error_deg"])
     line = next(ln for ln in lines if ln.startswith("keypose error:"))
     m = re.search(r"([\d.]+) deg median, ([\d.]+) deg worst over (\d+) keyposes", line)
     assert m, line

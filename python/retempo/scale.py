@@ -299,6 +299,7 @@ def keypose_hierarchy(
     rest: FloatArray,
     lim: JointLimits,
     room: FloatArray | None = None,
+    keep_beyond: bool = False,
 ) -> tuple[Hierarchy, np.ndarray, FloatArray, float, float]:
     """The keypose-aware decomposition (Sec. III-A) and the reference curve
     that the coarsest layer is attenuated toward, shared by :func:`scale` and
@@ -306,13 +307,18 @@ def keypose_hierarchy(
 
     The keypose postures are pinned in layer 0 (finer layers vanish there),
     so attenuating detail never moves a keypose (Insight 2). With ``room``
-    [rad per joint] the pinned postures are kept that far inside the limits.
+    [rad per joint] the pinned postures are kept twice that far inside the
+    limits (with ``keep_beyond``, only those inside the range).
 
     Returns ``(hierarchy, pinned mask, reference coefficients, origin, spacing)``.
     """
     values = _interp_rows(kp, u, q)
     if room is not None:
-        values = np.clip(values, lim.lower + 2 * room, lim.upper - 2 * room)
+        inside = np.clip(values, lim.lower + 2 * room, lim.upper - 2 * room)
+        if keep_beyond:
+            # The strict policy moves postures at a limit, not beyond it.
+            inside = np.where((values >= lim.lower) & (values <= lim.upper), inside, values)
+        values = inside
     pinned = _pinnable(kp)
     hier = fit_hierarchy(
         u,
@@ -520,9 +526,9 @@ def _missed_keyposes(
     """The keyposes not kept at the target beat, with the achieved error and why."""
     if not result.keyposes.size:
         return []
-    cols = result._cols
-    pos = result.evaluate(result.keyposes, 0)[:, cols]
-    vel = result.evaluate(result.keyposes, 1)[:, cols]
+    # The keyposes may fall after the last output sample: evaluate the curve.
+    pos = _apply(result._affine, result._scaled.evaluate(result.keyposes, 0), 0)
+    vel = _apply(result._affine, result._scaled.evaluate(result.keyposes, 1), 1)
     err = np.degrees(np.abs(pos - original))
     ratio = np.abs(vel) / lim.velocity
     out = []
@@ -661,7 +667,7 @@ def scale(
     w = _sample_weights(u, kp, int(levels), window, sparse)
     rest = plan.held[plan.scaled_columns] if robot is not None else np.mean(q, axis=0)
     hier, pinned, ref, ref_origin, ref_spacing = keypose_hierarchy(
-        u, q, kp, int(levels), origin, w, rest, lim, room
+        u, q, kp, int(levels), origin, w, rest, lim, room, keep_beyond=policy == "error"
     )
     layers = [np.ascontiguousarray(layer.coefficients) for layer in hier.layers]
     bounds = _boundaries(lo, hi, blend, int(segments_per_beat))
@@ -740,11 +746,15 @@ def scale(
                     f"to meet its {' and '.join(kinds) or 'position'} limit",
                 }
             )
-        log.warning(
-            "scale: %d joint(s) attenuated to meet their limits (%s); see report.problems",
-            len(attenuated),
-            ", ".join(f"{n} x{b:.2f}" for n, b in attenuated.items()),
-        )
+        if attenuated:
+            # Round-off-sized attenuations are no news.
+            level = logging.WARNING if min(attenuated.values()) < 0.999 else logging.INFO
+            log.log(
+                level,
+                "scale: %d joint(s) attenuated to meet their limits (%s); see report.problems",
+                len(attenuated),
+                ", ".join(f"{n} x{b:.4g}" for n, b in attenuated.items()),
+            )
     samples = _apply(affine, scaled.evaluate(plan.times, 0), 0)
     pmax, pmin, vmax, amax, is_exact = exact
     if affine is not None:
@@ -790,7 +800,8 @@ def scale(
         more = f" and {len(details) - 8} more" if len(details) > 8 else ""
         raise InfeasibleError(
             f"no weighting of the layers meets the limits: {listed}{more}; use "
-            "policy='degrade' (attenuate those joints), 'clamp' or 'stretch', or looser limits",
+            "policy='degrade' (attenuate those joints), policy='clamp' or policy='stretch', "
+            "or looser limits",
             problems=details,
             result=result,
         )
