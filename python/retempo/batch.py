@@ -894,6 +894,9 @@ def run(
         raise RetempoError(f"jobs: must be a non-negative integer or None, got {jobs!r}")
     csv_path = None if out_csv is None else Path(out_csv)
     json_path = None if out_json is None else Path(out_json)
+    for p in (csv_path, json_path):
+        if p is not None:
+            p.parent.mkdir(parents=True, exist_ok=True)
     unique: dict[tuple, Case] = {}
     for c in cases:
         unique.setdefault(c.key, c)
