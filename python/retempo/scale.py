@@ -31,9 +31,8 @@ beat, and as much detail is kept as the limits allow:
    respects the limits, and the report lists what was given up.
 
 Position limits: the motion and the keypose postures are kept at least
-``ROOM`` (a relative 1e-5 of each joint's range, or ``10 * margin`` when
-larger) inside the range, so that a retarget that rides on a limit is not
-infeasible.
+``ROOM`` (a relative 1e-5 of each joint's range) inside the range, so that a
+retarget that rides on a limit is not infeasible.
 """
 
 from __future__ import annotations
@@ -457,7 +456,7 @@ def _choice_int(name: str, value: Any, lo: int, hi: int) -> int:
 def _room(lim: JointLimits, margin: float) -> FloatArray:
     """Distance [rad] the motion keeps from each position limit."""
     span = lim.upper - lim.lower
-    return np.where(np.isfinite(span), max(ROOM, 10 * margin) * span, 0.0)
+    return np.where(np.isfinite(span), ROOM * span, 0.0)
 
 
 def _run_kernel(layers, hier, ref, ref_origin, ref_spacing, lim, bounds, target, plan, opts):
@@ -500,7 +499,7 @@ def _attenuation(
     the positions stay between ``c`` and the old extremes."""
     pmax, pmin, vmax, amax, _ = exact
     lo, hi = lim.lower + room, lim.upper - room
-    c = np.clip(0.5 * (pmax + pmin), lo, hi)
+    c = np.clip(0.5 * (pmax + pmin), np.minimum(lo, hi), np.maximum(lo, hi))
     # A hair below each limit, so that round-off keeps the result inside.
     safe = 1.0 - 1e-9
     with np.errstate(divide="ignore", invalid="ignore"):
