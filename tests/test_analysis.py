@@ -244,3 +244,53 @@ def test_motion_samples_forms() -> None:
         np.testing.assert_array_equal(times, t)
     with pytest.raises(RetempoError, match="data: expected"):
         analysis.motion_samples(42)
+
+
+def test_joint_speeds_per_joint() -> None:
+    t = np.linspace(0.0, 1.0, 101)
+    # Joint 0 turns at 2 rad/s about one axis, joint 1 stands, 1-D joints move at 3 rad/s.
+    angles = np.zeros((101, 2, 3))
+    angles[:, 0, 2] = 2.0 * t
+    speeds, times = analysis.joint_speeds((angles, t))
+    assert speeds.shape == (101, 2)
+    np.testing.assert_array_equal(times, t)
+    np.testing.assert_allclose(speeds[:, 0], 2.0)
+    np.testing.assert_allclose(speeds[:, 1], 0.0)
+    flat, _ = analysis.joint_speeds((np.stack([3.0 * t, -t], axis=1), t))
+    np.testing.assert_allclose(flat, np.tile([3.0, 1.0], (101, 1)))
+
+    class Motion:  # world positions win over joint angles
+        frame_times = t
+
+        def positions(self) -> np.ndarray:
+            return np.stack([np.stack([t, 0 * t, 0 * t], 1), np.zeros((101, 3))], axis=1)
+
+        def log_angles(self) -> np.ndarray:
+            return angles
+
+    world, _ = analysis.joint_speeds(Motion())
+    np.testing.assert_allclose(world, np.tile([1.0, 0.0], (101, 1)), atol=1e-12)
+    with pytest.raises(RetempoError, match="at least 3 frames"):
+        analysis.joint_speeds((np.zeros((2, 1)), [0.0, 1.0]))
+
+
+def test_shift_beats_relabels_the_grids() -> None:
+    t = np.arange(0, 10, 0.01)
+    grid = BeatGrid.from_bpm(60.0, duration=10.0)
+    takes = [(np.zeros((t.size, 1)), t, grid)] * 3
+    out = analysis.shift_beats(takes, np.array([0, 2, -3]))
+    assert out[0][2] is grid
+    for (_, _, g), k in zip(out, (0, 2, -3), strict=True):
+        np.testing.assert_allclose(g.to_beats(t), grid.to_beats(t) + k, atol=1e-9)
+    with pytest.raises(RetempoError, match="offsets"):
+        analysis.shift_beats(takes, [0.5, 0, 0])
+    with pytest.raises(RetempoError, match="offsets"):
+        analysis.shift_beats(takes, np.array([0, 1]))
+    with pytest.raises(RetempoError, match=r"offsets\[1\]"):
+        analysis.shift_beats(takes, np.array([0, -10, 0]))
+    with pytest.raises(RetempoError, match="min_overlap"):
+        analysis.beat_offsets(takes, min_overlap=0.0)
+    # Identical takes are in step.
+    rng = np.random.default_rng(1)
+    x = np.cumsum(rng.standard_normal((t.size, 2)), axis=0) * 0.01
+    assert not analysis.beat_offsets([(x, t, grid), (x, t, grid)]).any()

@@ -241,13 +241,18 @@ def test_third_party_source_is_found() -> None:
 @pytest.mark.parametrize(("speed", "seed"), [(1.0, 0), (1.0, 3), (1.2, 1), (1.5, 2), (0.8, 4)])
 def test_from_motion_recovers_the_tempo(speed: float, seed: int) -> None:
     d = synthetic_dance(speed=speed, seed=seed, take=1)
-    grid = beats.from_motion(d)
     true_bpm = d.bpm * speed
-    assert grid.bpm() == pytest.approx(true_bpm, rel=0.03)
-    assert np.median(grid.bpm(np.arange(grid.n_beats - 1))) == pytest.approx(true_bpm, rel=0.03)
-    # Beats land on the music's beats, not between them.
-    phase = d.beats.to_beats(grid.times)
-    assert np.abs(phase - np.round(phase)).max() < 0.1
+    # The default prior reports the level in PRIOR_BPM / sqrt(2) .. PRIOR_BPM * sqrt(2):
+    # the 80 BPM dance at double time.
+    level = 2 if true_bpm < beats.PRIOR_BPM / np.sqrt(2) else 1
+    near = beats.from_motion(d, prior_bpm=true_bpm)  # a prior at the right tempo
+    for grid, factor in ((beats.from_motion(d), level), (near, 1)):
+        assert grid.bpm() == pytest.approx(factor * true_bpm, rel=0.03)
+        median = np.median(grid.bpm(np.arange(grid.n_beats - 1)))
+        assert median == pytest.approx(factor * true_bpm, rel=0.03)
+        # Beats land on the music's beats (or half beats at double time), not between them.
+        phase = factor * d.beats.to_beats(grid.times)
+        assert np.abs(phase - np.round(phase)).max() < 0.1 * factor
 
 
 def test_from_motion_accepts_every_data_form() -> None:
@@ -275,3 +280,62 @@ def test_from_motion_errors() -> None:
         beats.from_motion((np.zeros((200, 3)), t[:-1]))
     with pytest.raises(RetempoError, match="expected"):
         beats.from_motion("not a motion")
+
+
+def test_from_motion_prior_picks_the_metrical_level() -> None:
+    d = synthetic_dance(seed=0, take=1)  # 100 BPM
+    wide = (30.0, 400.0)
+    assert beats.PRIOR_BPM == 130.0
+    assert beats.from_motion(d).bpm() == pytest.approx(100, rel=0.03)
+    # Moving the prior by an octave moves the level by an octave, nothing else.
+    assert beats.from_motion(d, bpm_range=wide, prior_bpm=200).bpm() == pytest.approx(200, rel=0.03)
+    assert beats.from_motion(d, bpm_range=wide, prior_bpm=50).bpm() == pytest.approx(50, rel=0.03)
+    # A range one octave wide leaves one level.
+    assert beats.from_motion(d, bpm_range=(150, 290)).bpm() == pytest.approx(200, rel=0.03)
+    # Beats of the double level are half a beat apart, still on the music's beats.
+    fast = beats.from_motion(d, bpm_range=wide, prior_bpm=200)
+    half = 2 * d.beats.to_beats(fast.times)
+    assert np.abs(half - np.round(half)).max() < 0.2
+
+
+@pytest.mark.parametrize("speed", [1.0, 1.2, 1.5])
+def test_motion_tempo_is_the_grid_tempo(speed: float) -> None:
+    d = synthetic_dance(speed=speed, seed=2, take=0)
+    tempo = beats.motion_tempo(d)
+    assert tempo == pytest.approx(100 * speed, rel=0.01)
+    assert beats.from_motion(d).bpm() == pytest.approx(tempo, rel=0.02)
+
+
+def test_from_motion_ignores_standing_still() -> None:
+    # The dance preceded and followed by 4 s of standing still: same tempo and phase.
+    d = synthetic_dance(seed=3, take=1)
+    fps = d.fps
+    pad = int(4 * fps)
+    values = np.concatenate([np.repeat(d.positions[:1], pad, 0), d.positions])
+    values = np.concatenate([values, np.repeat(d.positions[-1:], pad, 0)])
+    rng = np.random.default_rng(0)
+    values = values + 1e-4 * rng.standard_normal(values.shape)  # mocap noise
+    times = np.arange(values.shape[0]) / fps - pad / fps
+    grid = beats.from_motion((values, times))
+    assert grid.bpm() == pytest.approx(100, rel=0.03)
+    inside = (grid.times > 0.5) & (grid.times < d.times[-1] - 0.5)
+    phase = d.beats.to_beats(grid.times[inside])
+    assert np.abs(phase - np.round(phase)).max() < 0.1
+
+
+def test_from_motion_keywords() -> None:
+    d = synthetic_dance(seed=0)
+    with pytest.warns(DeprecationWarning, match="agreement"):
+        beats.from_motion(d, agreement=0.8)
+    for kw, name in [
+        ({"prior_bpm": 0.0}, "prior_bpm"),
+        ({"prior_octaves": -1.0}, "prior_octaves"),
+        ({"smooth": -0.1}, "smooth"),
+        ({"snap": 0.5}, "snap"),
+        ({"bpm_range": (60.0,)}, "bpm_range"),
+        ({"bpm_range": (100.0, 100.001)}, "bpm_range"),
+    ]:
+        with pytest.raises(RetempoError, match=name):
+            beats.from_motion(d, **kw)
+    with pytest.raises(RetempoError, match="too short"):
+        beats.from_motion((d.positions[:60], d.times[:60]))

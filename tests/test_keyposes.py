@@ -155,3 +155,79 @@ def test_keyposes_dataclass() -> None:
         Keyposes([0.5, 1.0], beats=[1])
     with pytest.raises(RetempoError, match=r"times\[1\]"):
         Keyposes([0.5, float("inf")])
+
+
+def _late_starts(starts: tuple[int, ...], seed: int = 0) -> list:
+    """Takes of one choreography captured from different beats on, each with a
+    grid counting from its own first beat (as grids estimated from the motion do)."""
+    takes = synthetic_takes(speeds=(1.0,), takes_per_speed=len(starts), seed=seed)
+    out = []
+    for d, s in zip(takes, starts, strict=True):
+        keep = d.times >= d.beats.times[s] - 1e-9
+        out.append((d.positions[keep], d.times[keep], BeatGrid(d.beats.times[s:])))
+    return out
+
+
+def test_variance_minima_puts_late_starting_repeats_in_step() -> None:
+    takes = synthetic_takes(speeds=(1.0,), takes_per_speed=3, seed=0)
+    in_step = keyposes.detect([(d.positions, d.times, d.beats) for d in takes], "variance-minima")
+    # Keyposes in the beats all takes cover (music beats 5 and on).
+    truth = takes[0].keypose_beats[takes[0].keypose_beats > 5.5]
+    shifted = _late_starts((0, 3, 5))
+    np.testing.assert_array_equal(retempo.analysis.beat_offsets(shifted), [0, 3, 5])
+    found = keyposes.detect(shifted, "variance-minima")
+    recall, precision = recall_precision(found.beats, truth)
+    assert recall == 1.0 and precision >= 0.75
+    np.testing.assert_allclose(found.times, takes[0].beats.to_time(found.beats))
+    # Away from the start of the shared beats, the in-step result exactly.
+    np.testing.assert_allclose(found.beats[found.beats > 7], in_step.beats[in_step.beats > 7])
+    # Compared out of step, the takes share (almost) no minima: the bug this fixes.
+    blind = keyposes.detect(shifted, "variance-minima", align=False)
+    assert recall_precision(blind.beats, truth)[0] < 0.5
+    # The first take is the reference even when it starts late.
+    later = _late_starts((4, 0, 2))
+    np.testing.assert_array_equal(retempo.analysis.beat_offsets(later), [0, -4, -2])
+    found = keyposes.detect(later, "variance-minima")
+    assert recall_precision(found.beats + 4, truth)[0] == 1.0
+    np.testing.assert_allclose(found.beats[found.beats > 3] + 4, in_step.beats[in_step.beats > 7])
+
+
+def test_takes_in_step_are_not_shifted() -> None:
+    for seed in (0, 1, 2):
+        takes = synthetic_takes(seed=seed)  # 3 speeds x 5 takes, grids from the music
+        data = [(d.positions, d.times, d.beats) for d in takes]
+        assert not retempo.analysis.beat_offsets(data).any()
+
+
+@pytest.fixture(scope="module")
+def repeats(shared):  # type: ignore[no-untyped-def]
+    """05_09 and 05_10 repeat one phrase; 05_09 stands still for its first 4 s."""
+    cmu = shared / "data" / "cmu"
+    out = {}
+    for name in ("05_09", "05_10"):
+        m = retempo.load_motion(cmu / f"{name}.amc", skeleton=cmu / "05.asf", fps=120)
+        out[name] = (m.log_angles(), m.frame_times, retempo.beats.from_motion(m))
+    return out
+
+
+def test_repeats_of_a_phrase_share_keyposes(repeats) -> None:  # type: ignore[no-untyped-def]
+    a, b = repeats["05_09"], repeats["05_10"]
+    k = retempo.analysis.beat_offsets([a, b])
+    # 05_10 starts about 4 s later in the phrase than 05_09 (dynamic time warping
+    # of the two takes: 3.8 s): its beat 0 is 05_09's beat k[1].
+    assert k[0] == 0
+    assert 3.4 <= a[2].to_time(float(k[1])) - b[2].to_time(0.0) <= 4.6
+    ab = keyposes.detect([a, b], "variance-minima")
+    ba = keyposes.detect([b, a], "variance-minima")
+    assert len(ab) >= 2 and len(ba) >= 2
+    # In the part both takes cover (05_09 from about 4 s on), mostly in the dance.
+    assert np.all(ab.times > 3.5) and np.sum(ab.times > 4.3) >= 2
+    # The same keyposes whichever take is the reference: beat u of 05_09 is
+    # beat u - k of 05_10.
+    # (One may differ at the start of the part both cover.)
+    mapped = ab.beats - k[1]
+    matched = np.min(np.abs(mapped[:, None] - ba.beats[None, :]), axis=1) <= TOLERANCE
+    assert matched.sum() >= max(2, len(ab) - 1)
+    # Three takes (one repeated) find the same ones.
+    abb = keyposes.detect([a, b, b], "variance-minima")
+    assert len(abb) >= 2

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 import retempo
-from retempo import Motion, RetempoError, _core, load_motion
+from retempo import Motion, RetempoError, RetempoWarning, _core, load_motion
 
 INCH = 0.0254
 
@@ -241,7 +242,9 @@ def bvh_dir(shared: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def take_05_09(cmu: Path) -> Motion:
-    return load_motion(cmu / "05_09.amc", skeleton=cmu / "05.asf")
+    # No fps=: the CMU rate is assumed, with a warning (AMC files store no rate).
+    with pytest.warns(RetempoWarning, match=r"05_09\.amc.*assuming 120 fps"):
+        return load_motion(cmu / "05_09.amc", skeleton=cmu / "05.asf")
 
 
 @pytest.fixture(scope="module")
@@ -289,9 +292,29 @@ def _compare_acclaim(m: Motion, sk: dict, frames: list, amc_degrees: bool = True
 
 @pytest.mark.parametrize(("take", "asf"), [("05_09", "05"), ("60_01", "60"), ("61_02", "61")])
 def test_acclaim_matches_reference(cmu: Path, take: str, asf: str) -> None:
-    m = load_motion(cmu / f"{take}.amc", skeleton=cmu / f"{asf}.asf")
+    fps = 120 if asf == "05" else 60
+    m = load_motion(cmu / f"{take}.amc", skeleton=cmu / f"{asf}.asf", fps=fps)
     sk = ref_asf((cmu / f"{asf}.asf").read_text())
     _compare_acclaim(m, sk, ref_amc((cmu / f"{take}.amc").read_text()))
+
+
+def test_amc_without_a_frame_rate_warns(tmp_path: Path) -> None:
+    (tmp_path / "s.asf").write_text(SYNTHETIC_ASF)
+    frames = "".join(f"{f}\nroot 0 0 0 0 0 0\na 0 0\nb 0 0 0\n" for f in (1, 2, 3))
+    amc = tmp_path / "m.amc"
+    amc.write_text(":FULLY-SPECIFIED\n:RADIANS\n" + frames)
+    with pytest.warns(RetempoWarning, match=r"m\.amc: no frame rate .* assuming 120 fps") as rec:
+        m = load_motion(amc, skeleton=tmp_path / "s.asf")
+    assert m.fps == 120 and len(rec) == 1
+    assert issubclass(RetempoWarning, UserWarning)
+    assert str(tmp_path / "s.asf") in str(rec[0].message)
+    assert rec[0].filename == __file__  # points at the caller of load_motion
+    # A rate from the caller or from the file: no warning.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert load_motion(amc, skeleton=tmp_path / "s.asf", fps=60).fps == 60
+        amc.write_text(":FULLY-SPECIFIED\n:RADIANS\n:SAMPLES-PER-SECOND 30\n" + frames)
+        assert load_motion(amc, skeleton=tmp_path / "s.asf").fps == 30
 
 
 SYNTHETIC_ASF = """:units
@@ -748,6 +771,7 @@ def test_random_bytes_only_raise_retempo_error(blob: bytes, kind: str) -> None:
 
 @_settings
 @given(data=st.data())
+@pytest.mark.filterwarnings("ignore::retempo.RetempoWarning")
 def test_mutated_real_files_only_raise_retempo_error(
     snippets: dict[str, str], data: st.DataObject
 ) -> None:

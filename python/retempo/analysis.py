@@ -22,12 +22,15 @@ from .errors import RetempoError
 
 __all__ = [
     "align_takes",
+    "beat_offsets",
     "common_beats",
     "joint_speed",
+    "joint_speeds",
     "layer_energy",
     "mean_variance",
     "motion_samples",
     "reconstruct_takes",
+    "shift_beats",
     "smooth_speed",
     "speed_minima",
 ]
@@ -47,14 +50,10 @@ def _frame_times(name: str, times: Any, frames: int) -> FloatArray:
     return t
 
 
-def motion_samples(data: Any, name: str = "data") -> tuple[FloatArray, FloatArray]:
-    """``(values (frames, channels), frame_times (frames,) [s])`` from any motion-like ``data``.
-
-    Accepted: a ``(values, frame_times)`` tuple with values ``(frames, ...)``; an
-    object with ``.times`` and ``.positions`` (a joint trajectory); an object
-    with ``.frame_times`` and ``.log_angles()`` (a motion). Trailing axes are
-    flattened into channels.
-    """
+def _samples(data: Any, name: str) -> tuple[FloatArray, FloatArray]:
+    """Like :func:`motion_samples`, but values keep their trailing axes
+    (``(frames, joints)`` or ``(frames, joints, dim)``; 1-D values become
+    ``(frames, 1)``)."""
     if isinstance(data, tuple) and len(data) == 2:
         values, times = data
     elif hasattr(data, "frame_times") and hasattr(data, "log_angles"):
@@ -71,11 +70,22 @@ def motion_samples(data: Any, name: str = "data") -> tuple[FloatArray, FloatArra
     v = as_float_array(f"{name} values", values, (1, 2, 3))
     if v.ndim == 1:
         v = v.reshape(-1, 1)
-    v = v.reshape(v.shape[0], -1)
-    if v.shape[0] < 2 or v.shape[1] < 1:
+    if v.shape[0] < 2 or math.prod(v.shape[1:]) < 1:
         raise RetempoError(f"{name}: need at least 2 frames and 1 channel, got shape {v.shape}")
     check_finite(f"{name} values", v)
     return v, _frame_times(f"{name} frame_times", times, v.shape[0])
+
+
+def motion_samples(data: Any, name: str = "data") -> tuple[FloatArray, FloatArray]:
+    """``(values (frames, channels), frame_times (frames,) [s])`` from any motion-like ``data``.
+
+    Accepted: a ``(values, frame_times)`` tuple with values ``(frames, ...)``; an
+    object with ``.times`` and ``.positions`` (a joint trajectory); an object
+    with ``.frame_times`` and ``.log_angles()`` (a motion). Trailing axes are
+    flattened into channels.
+    """
+    v, t = _samples(data, name)
+    return v.reshape(v.shape[0], -1), t
 
 
 def _take(take: Any, i: int) -> tuple[FloatArray, FloatArray, Any]:
@@ -162,6 +172,109 @@ def align_takes(takes: Any, samples_per_beat: int = 32, *, return_beats: bool = 
     u = _common_grid(prepared, int_at_least("samples_per_beat", samples_per_beat, 1))
     aligned = np.stack([_interp_rows(u, uf, a) for a, _, _, uf in prepared])
     return (aligned, u) if return_beats else aligned
+
+
+def beat_offsets(
+    takes: Any,
+    samples_per_beat: int = 8,
+    *,
+    max_shift: int | None = None,
+    min_overlap: float = 0.5,
+    keep: float = 0.05,
+) -> Any:
+    """Whole-beat shifts that put repeats of a phrase on common beat labels.
+
+    :func:`align_takes` compares beat ``u`` of every take with beat ``u`` of
+    the others, which assumes every grid counts from the same beat of the
+    music. Grids estimated from each take's own motion
+    (:func:`retempo.beats.from_motion`) do not: their beat 0 is the take's
+    first beat, so repeats that start at different points of the phrase (a
+    dancer standing still first, a capture started late) are compared out of
+    step and their variance shows no common minima.
+
+    For each take ``i`` this returns the integer ``k_i`` (``k_0 = 0``) such
+    that its beat ``u`` matches beat ``u + k_i`` of the first take: the shift
+    minimising the mean squared difference of the angles, sampled
+    ``samples_per_beat`` times per beat, over the beats both cover (at least
+    ``min_overlap`` of the shorter take and 2 beats). A shift of 0 is kept
+    unless another one is better by more than ``keep`` (relative), so takes
+    that are already in step, or whose choreography repeats, stay as they are.
+
+    Args:
+        takes: List of ``(angles, frame_times, BeatGrid)`` (see :func:`align_takes`).
+        max_shift: Largest shift tried [beats]; default any with enough overlap.
+
+    Returns:
+        Integer array of shape ``(takes,)``; apply it with :func:`shift_beats`.
+    """
+    prepared = _takes(takes)
+    spb = int_at_least("samples_per_beat", samples_per_beat, 1)
+    overlap = float(min_overlap)
+    if not 0 < overlap <= 1:
+        raise RetempoError(f"min_overlap: must be in (0, 1], got {min_overlap!r}")
+    tol = float(keep)
+    if not (math.isfinite(tol) and tol >= 0):
+        raise RetempoError(f"keep: must be >= 0, got {keep!r}")
+    limit = None if max_shift is None else int_at_least("max_shift", max_shift, 0)
+    sampled = []
+    for a, _, _, uf in prepared:
+        k0, k1 = math.ceil(float(uf[0]) * spb - 1e-9), math.floor(float(uf[-1]) * spb + 1e-9)
+        u = np.arange(k0, k1 + 1, dtype=float) / spb
+        sampled.append((k0, _interp_rows(u, uf, a).reshape(u.shape[0], -1)))
+    ref_k0, ref = sampled[0]
+    out = np.zeros(len(prepared), dtype=np.int64)
+    for i, (k0, x) in enumerate(sampled[1:], start=1):
+        need = max(2 * spb, int(overlap * min(ref.shape[0], x.shape[0])))
+        best: tuple[float, int] | None = None
+        zero = math.inf
+        # Take i's sample j sits at beat (k0 + j) / spb; shifted by k beats it
+        # meets the reference's sample j + k0 - ref_k0 + k * spb.
+        lo = -((k0 - ref_k0) // spb) - x.shape[0] // spb - 1
+        hi = (ref_k0 - k0) // spb + ref.shape[0] // spb + 1
+        for k in range(lo, hi + 1):
+            if limit is not None and abs(k) > limit:
+                continue
+            d = k0 - ref_k0 + k * spb
+            j0, j1 = max(0, -d), min(x.shape[0], ref.shape[0] - d)
+            if j1 - j0 < need:
+                continue
+            err = float(np.mean((x[j0:j1] - ref[j0 + d : j1 + d]) ** 2))
+            if k == 0:
+                zero = err
+            if best is None or err < best[0]:
+                best = (err, k)
+        if best is not None and not zero <= (1.0 + tol) * best[0]:
+            out[i] = best[1]
+    return out
+
+
+def _shift_grid(grid: Any, k: int, i: int) -> Any:
+    from .beats import BeatGrid
+
+    t = np.asarray(grid.times, dtype=float)
+    if k > 0:
+        # Beat labels grow by k: k more beats in front, one first interval apart.
+        t = np.concatenate([t[0] - (t[1] - t[0]) * np.arange(k, 0, -1), t])
+    elif k < 0:
+        if t.shape[0] + k < 2:
+            raise RetempoError(f"offsets[{i}] = {k}: the grid has only {t.shape[0]} beats")
+        t = t[-k:]
+    return BeatGrid(t)
+
+
+def shift_beats(takes: Any, offsets: Any) -> list[tuple[FloatArray, FloatArray, Any]]:
+    """The takes with their beat grids relabelled: beat ``u`` of take ``i``
+    becomes beat ``u + offsets[i]`` (beat times unchanged; the map before the
+    first beat continues with the first interval, as :class:`BeatGrid` does).
+    Returns ``(angles, frame_times, BeatGrid)`` tuples."""
+    prepared = _takes(takes)
+    k = np.asarray(offsets)
+    if k.shape != (len(prepared),) or not np.issubdtype(k.dtype, np.integer):
+        raise RetempoError(f"offsets: expected {len(prepared)} integers, got {offsets!r}")
+    return [
+        (a, t, _shift_grid(grid, int(k[i]), i) if k[i] else grid)
+        for i, (a, t, grid, _) in enumerate(prepared)
+    ]
 
 
 def reconstruct_takes(
@@ -295,6 +408,31 @@ def joint_speed(data: Any, name: str = "data") -> tuple[FloatArray, FloatArray]:
         raise RetempoError(f"{name}: need at least 3 frames for a speed, got {values.shape[0]}")
     velocity = np.gradient(values, times, axis=0)
     return np.linalg.norm(velocity, axis=1), times
+
+
+def joint_speeds(data: Any, name: str = "data") -> tuple[FloatArray, FloatArray]:
+    """``(speeds (frames, joints), frame_times [s])``: the speed of every joint.
+
+    For a motion with world ``positions()`` (and ``frame_times``), the speed of
+    each joint's world position [m/s], root included. Otherwise ``data`` is
+    anything :func:`motion_samples` accepts, with values ``(frames, joints[,
+    dim])``, and a joint's speed is the norm of its velocity over ``dim`` (for
+    1-D joints, the absolute velocity). Velocities are central differences.
+    """
+    positions = getattr(data, "positions", None)
+    if callable(positions) and hasattr(data, "frame_times"):
+        ft = data.frame_times() if callable(data.frame_times) else data.frame_times
+        values = as_float_array(f"{name} positions()", positions(), 3)
+        check_finite(f"{name} positions()", values)
+        times = _frame_times(f"{name} frame_times", ft, values.shape[0])
+    else:
+        values, times = _samples(data, name)
+    if values.shape[0] < 3:
+        raise RetempoError(f"{name}: need at least 3 frames for a speed, got {values.shape[0]}")
+    velocity = np.gradient(values, times, axis=0)
+    if velocity.ndim == 2:
+        return np.abs(velocity), times
+    return np.linalg.norm(velocity, axis=2), times
 
 
 def smooth_speed(speed: Any, times: Any, smooth: float) -> FloatArray:

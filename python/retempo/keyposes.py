@@ -206,6 +206,7 @@ def variance_minima(
     threshold: float = 0.25,
     tolerance: float = 0.125,
     min_separation: float = 0.25,
+    align: bool = True,
 ) -> Keyposes:
     """Common local minima of the variance across takes (Sec. II-B, Fig. 4).
 
@@ -218,9 +219,16 @@ def variance_minima(
     ``tolerance`` beats. Of minima closer than ``min_separation`` beats the
     lowest wins.
 
+    With ``align`` (the default) the takes are first put in step by whole
+    beats (:func:`retempo.analysis.beat_offsets`): grids estimated from each
+    take's own motion count from the take's first beat, so repeats of a
+    phrase that start at different points of it would otherwise be compared
+    out of step and share no minima. Takes already in step keep their beats.
+
     Args:
         data: List of takes ``(angles, frame_times, BeatGrid)``.
         beats: Grid for the returned times; default the first take's grid.
+        align: Put the other takes' beat labels in step with the first take's.
 
     Returns:
         :class:`Keyposes` with beat parameters and times on the first take's
@@ -233,9 +241,14 @@ def variance_minima(
     sep = finite_scalar("min_separation", min_separation)
     if thr <= 0 or tol < 0 or sep < 0:
         raise RetempoError("threshold must be > 0; tolerance and min_separation >= 0")
-    aligned, u = analysis.reconstruct_takes(data, levels, samples_per_beat, return_beats=True)
-    var_all = analysis.mean_variance(aligned)[1].sum(axis=1)
     labels = group_labels(data, groups)
+    takes: Any = data
+    if align:
+        offsets = analysis.beat_offsets(data)
+        if offsets.any():
+            takes = analysis.shift_beats(data, offsets)
+    aligned, u = analysis.reconstruct_takes(takes, levels, samples_per_beat, return_beats=True)
+    var_all = analysis.mean_variance(aligned)[1].sum(axis=1)
     group_minima = []
     for label in dict.fromkeys(labels):
         members = [i for i, lab in enumerate(labels) if lab == label]

@@ -39,8 +39,9 @@ bone's ``axis`` (extrinsic Euler angles in the given order) and ``M`` the AMC
 rotation composed extrinsically in the bone's ``dof`` order. Lengths become
 metres as ``value / length_scale * 0.0254`` (``:units length``); the AMC root
 translation is absolute. AMC files do not store a frame rate:
-``:SAMPLES-PER-SECOND`` is used when present, else ``fps=`` (default 120, the
-CMU rate; the CMU salsa takes are 60 fps).
+``:SAMPLES-PER-SECOND`` is used when present, else ``fps=``; without either,
+120 fps (the CMU rate; the CMU salsa takes are 60 fps) is assumed with a
+:class:`retempo.RetempoWarning` naming the file.
 
 BVH
 ---
@@ -55,6 +56,7 @@ rest skeleton spans more than 3 units are taken as centimetres, else metres.
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -64,7 +66,7 @@ from numpy.typing import NDArray
 
 from . import _core
 from ._validate import FloatArray, as_float_array, check_finite, finite_scalar, positive_scalar
-from .errors import RetempoError
+from .errors import RetempoError, RetempoWarning
 
 __all__ = ["Motion", "load_motion"]
 
@@ -498,6 +500,13 @@ def _load_acclaim(path: Path, skeleton: Path, fps: float | None, scale: float | 
         rate = float(d["samples_per_second"])
     else:
         rate = CMU_FPS
+        warnings.warn(
+            f"{path}: no frame rate in the file (no :SAMPLES-PER-SECOND) or in its "
+            f"skeleton {skeleton}; assuming {CMU_FPS:g} fps, the CMU rate. Pass fps= "
+            "to set it (the CMU salsa takes are 60 fps)",
+            RetempoWarning,
+            stacklevel=3,
+        )
     bones = sk["bones"]
     names = ["root"] + [b["name"] for b in bones]
     parents = [-1] + [int(b["parent"]) for b in bones]
@@ -622,8 +631,9 @@ def load_motion(
     Args:
         path: An ``.amc`` (needs ``skeleton``) or ``.bvh`` file.
         skeleton: The ``.asf`` file of an ``.amc`` motion.
-        fps: Frame rate [1/s]; overrides the file (AMC default: 120, or
-            ``:SAMPLES-PER-SECOND``; BVH: ``1 / Frame Time``).
+        fps: Frame rate [1/s]; overrides the file (AMC: ``:SAMPLES-PER-SECOND``,
+            else 120 with a :class:`retempo.RetempoWarning`; BVH:
+            ``1 / Frame Time``).
         scale: Metres per file length unit; default from the ASF ``:units``
             (``0.0254 / length``) or, for BVH, a guess (centimetres if the rest
             skeleton spans more than 3 units, else metres).
