@@ -113,9 +113,10 @@ def test_independent_measure_agrees_with_the_report(small_batch):
     feasible = [r for r in rows if r["feasible"]]
     assert feasible
     for r in feasible:
-        # 16x dense contains the report's 4x grid: never below it, barely above.
-        assert r["max_velocity_ratio"] >= r["report_max_velocity_ratio"] - 1e-12
-        assert r["max_velocity_ratio"] <= r["report_max_velocity_ratio"] + 1e-3
+        # The report's maxima are exact: a 16x dense grid never sees more,
+        # and barely less.
+        assert r["max_velocity_ratio"] <= r["report_max_velocity_ratio"] * (1 + 1e-9)
+        assert r["max_velocity_ratio"] >= r["report_max_velocity_ratio"] - 1e-3
         assert r["max_position_violation_rad"] <= 1e-9
         assert r["report_max_position_violation_rad"] <= 1e-9
 
@@ -127,8 +128,8 @@ def test_measure_limits_on_a_synthetic_dance():
     lim = retempo.limits_for(robot).subset(result.scaled_joints)
     pos, vel, acc = batch.measure_limits(result, lim)
     assert result.report.feasible
-    assert result.report.max_velocity_ratio - 1e-12 <= vel <= 1 + 1e-6
-    assert vel <= result.report.max_velocity_ratio + 1e-3
+    assert result.report.max_velocity_ratio - 1e-3 <= vel <= 1 + 1e-6
+    assert vel <= result.report.max_velocity_ratio * (1 + 1e-9)
     assert pos <= 1e-9
     assert (acc is None) == (result.report.max_acceleration_ratio is None)
     # Tighter limits than the result was made for: the measure must see it.
