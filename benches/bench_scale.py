@@ -17,8 +17,8 @@ are the dance's range plus 0.2 rad; acceleration is not limited.
 Times are medians of repeated ``time.perf_counter`` runs (7 for retempo, 3
 for each toppra) after ``WARMUP`` seconds of calls (at least one), in one
 process. The bench also breaks one ``scale`` call into its
-stages (python orchestration vs Rust kernels, incl. the report's check on a
-4x denser grid) and one toppra call likewise. It never fails on a missed
+stages (python orchestration vs Rust kernels, the exact verification inside
+the Rust call) and one toppra call likewise. It never fails on a missed
 target.
 
 Run: ``.venv/bin/python benches/bench_scale.py [--quick]``.
@@ -155,7 +155,7 @@ def scale_breakdown(case: Case) -> tuple[float, list[tuple[str, float]]]:
         ("_sample_weights", "dense/sparse sample weights"),
         ("fit_hierarchy", "fit_hierarchy (Rust LSQ, 5 levels)"),
         ("_reference", "reference curve (numpy + Rust fit)"),
-        ("_measure", "report: 4x dense limit check + output samples"),
+        ("_missed_keyposes", "report: keyposes missed"),
         ("_retained", "report: retained energy (Rust segment energies)"),
         ("ScaleResult", "result: trajectory from those samples"),
     ]
@@ -304,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     rep = result.report
     print(
         f"\nretempo: feasible {rep.feasible}, report max |v|/v_max {rep.max_velocity_ratio:.6f} "
-        f"(4x dense grid), {sample_velocity_ratio(result.trajectory, case.limits):.6f} on "
+        f"(exact, continuous time), {sample_velocity_ratio(result.trajectory, case.limits):.6f} on "
         f"the samples; position violation {rep.max_position_violation:.2g} rad; duration "
         f"{result.trajectory.times[-1] - result.trajectory.times[0]:.2f} s (on the beat); "
         f"detail kept per layer {', '.join(f'{e:.2f}' for e in rep.retained_energy)}"
