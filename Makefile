@@ -17,7 +17,7 @@ PIP_PROGRESS := $(if $(CI),-q,)
 # Headless OpenGL for MuJoCo's offscreen renderer (EGL, with OSMesa as fallback).
 SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6
 
-.PHONY: install system-deps demo test test-rust test-python lint bench corpus fuzz-limits clean
+.PHONY: install system-deps demo test test-rust test-python lint bench corpus fuzz-limits fuzz-parsers clean
 
 system-deps:
 	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
@@ -87,3 +87,12 @@ bench: install
 
 clean:
 	rm -rf $(VENV) target
+
+# Coverage-guided fuzzing of the mocap readers (needs a nightly toolchain and
+# cargo-fuzz, which this installs from crates.io): FUZZ_SECONDS per target.
+FUZZ_SECONDS ?= 60
+fuzz-parsers:
+	@command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
+	cd rust && for t in asf amc bvh; do \
+		cargo +nightly fuzz run --fuzz-dir fuzz $$t -- -max_total_time=$(FUZZ_SECONDS) -max_len=8192 || exit 1; \
+	done
