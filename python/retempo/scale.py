@@ -188,6 +188,8 @@ class ScaleResult:
         self._cols = plan.scaled_columns
         # (centre, beta) per scaled joint: theta' = c + beta (theta - c).
         self._affine = affine
+        ends = scaled.boundary_times()
+        self._span = (float(plan.times[0]), max(float(plan.times[-1]), float(ends[-1])))
         # `samples`: the scaled joints at the output times (from the report's pass).
         self.trajectory: JointTrajectory = plan.assemble(samples)
         self.weights: FloatArray = scaled.weights()
@@ -209,14 +211,17 @@ class ScaleResult:
         self.target_beats: BeatGrid = plan.target
 
     def evaluate(self, times: Any, nu: int = 0) -> FloatArray:
-        """The continuous result at output times [s]: positions [rad] (nu=0),
-        velocities [rad/s] (1) or accelerations [rad/s^2] (2), shape
-        ``(len(times), len(joint_names))``; joints that are not scaled are held."""
+        """The continuous result at output times [s] (from the first sample to
+        the last beat played): positions [rad] (nu=0), velocities [rad/s] (1)
+        or accelerations [rad/s^2] (2), shape ``(len(times),
+        len(joint_names))``; joints that are not scaled are held."""
         if isinstance(nu, bool) or nu not in (0, 1, 2):
             raise RetempoError(f"nu: must be 0, 1 or 2, got {nu!r}")
         t = as_float_array("times", times, (0, 1)).reshape(-1)
         check_finite("times", t)
-        lo, hi = self._plan.times[0], self._plan.times[-1]
+        # The continuous result spans the segments, up to the last beat
+        # played, which may fall a fraction of a sample after the last sample.
+        lo, hi = self._span
         bad = np.flatnonzero((t < lo - 1e-9) | (t > hi + 1e-9))
         if bad.size:
             raise RetempoError(
