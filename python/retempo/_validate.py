@@ -45,6 +45,15 @@ def int_at_least(name: str, value: Any, low: int) -> int:
     return int(value)
 
 
+def int_in_range(name: str, value: Any, low: int, high: int) -> int:
+    """``value`` as an int, which must be an integer (not a bool) in [low, high]."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise RetempoError(f"{name}: must be an integer in [{low}, {high}], got {value!r}")
+    if not low <= int(value) <= high:
+        raise RetempoError(f"{name}: must be in [{low}, {high}], got {value}")
+    return int(value)
+
+
 def positive_scalar(name: str, value: Any) -> float:
     try:
         v = float(value)

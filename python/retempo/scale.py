@@ -47,7 +47,7 @@ import numpy as np
 
 from . import _core
 from ._plan import Plan, resolve
-from ._validate import FloatArray, as_float_array, check_finite, positive_scalar
+from ._validate import FloatArray, as_float_array, check_finite, int_in_range, positive_scalar
 from .beats import BeatGrid
 from .bspline import Hierarchy, fit, fit_hierarchy
 from .errors import InfeasibleError, RetempoError
@@ -450,14 +450,6 @@ def _retained(hier: Hierarchy, weights: FloatArray, boundaries: FloatArray) -> F
     return out
 
 
-def _choice_int(name: str, value: Any, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise RetempoError(f"{name}: must be an integer in [{lo}, {hi}], got {value!r}")
-    if not lo <= int(value) <= hi:
-        raise RetempoError(f"{name}: must be in [{lo}, {hi}], got {value}")
-    return int(value)
-
-
 def _room(lim: JointLimits, margin: float) -> FloatArray:
     """Distance [rad] the motion keeps from each position limit."""
     span = lim.upper - lim.lower
@@ -622,9 +614,9 @@ def scale(
     """
     if policy not in POLICIES:
         raise RetempoError(f"policy: must be one of {', '.join(POLICIES)}, got {policy!r}")
-    levels = _choice_int("levels", levels, 1, MAX_LEVELS)
-    segments_per_beat = _choice_int("segments_per_beat", segments_per_beat, 1, 64)
-    oversample = _choice_int("oversample", oversample, 1, MAX_OVERSAMPLE)
+    levels = int_in_range("levels", levels, 1, MAX_LEVELS)
+    segments_per_beat = int_in_range("segments_per_beat", segments_per_beat, 1, 64)
+    oversample = int_in_range("oversample", oversample, 1, MAX_OVERSAMPLE)
     blend = positive_scalar("blend", blend)
     window = positive_scalar("window", window)
     sparse = positive_scalar("sparse", sparse)

@@ -359,25 +359,6 @@ impl Verification {
     pub fn feasible(&self) -> bool {
         self.violations.is_empty()
     }
-
-    /// `(max excursion beyond the position limits [rad] (0 inside),
-    /// max |v| / v_max, max |a| / a_max if limited)` over all joints.
-    pub fn ratios(&self, limits: &Limits) -> (f64, f64, Option<f64>) {
-        let jn = self.position_max.len();
-        let mut p = 0.0f64;
-        let mut v = 0.0f64;
-        let mut a = 0.0f64;
-        for j in 0..jn {
-            p = p
-                .max(self.position_max[j] - limits.upper[j])
-                .max(limits.lower[j] - self.position_min[j]);
-            v = v.max(self.velocity_max[j] / limits.velocity[j]);
-            if let Some(acc) = limits.acceleration {
-                a = a.max(self.acceleration_max[j] / acc[j]);
-            }
-        }
-        (p.max(0.0), v, limits.acceleration.map(|_| a))
-    }
 }
 
 /// The limit of quantity `q` of joint `j` (may be infinite) and the absolute
