@@ -138,8 +138,8 @@ def test_measure_limits_on_a_synthetic_dance():
     stats = batch.keypose_stats(result, traj, dance.beats, dance.beats.scaled(1.5), lim)
     assert stats["n_keyposes"] == len(result.keyposes) > 0
     assert stats["keypose_timing_error_max_ms"] < 1.0
-    pinned = np.flatnonzero(result.pinned)
-    assert stats["n_kept"] >= pinned.size
+    # Keyposes carried by layer 0 survive any weighting of the detail.
+    assert stats["n_kept"] >= int(np.sum(result.pin_levels == 0))
 
 
 def test_bad_file_becomes_an_error_row_and_the_batch_goes_on(shared, tmp_path):

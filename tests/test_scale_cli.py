@@ -147,7 +147,7 @@ def test_real_dance_keyposes_kept_at_1_2x(cmu_on_hrp2, hrp2):
     assert inside.sum() >= 3
     assert np.degrees(np.median(err[inside])) <= 1.0
     assert result.pinned.sum() >= 3
-    v = result.evaluate(result.keyposes[result.pinned], 1)
+    v = result.evaluate(result.keyposes[result.pin_levels == 0], 1)
     assert np.abs(v).max() < 1e-6
 
 

@@ -47,6 +47,7 @@ def fit_hierarchy(
     pin_values: NDArray[np.float64] | None = None,
     vanish_at: NDArray[np.float64] | None = None,
     residual: bool = True,
+    pin_levels: list[int] | None = None,
 ) -> tuple[list[NDArray[np.float64]], NDArray[np.float64] | None]: ...
 def refine(
     coefficients: NDArray[np.float64], origin: float, spacing: float
@@ -140,3 +141,11 @@ def blend_within(
 def warp_evaluate(
     beat_times: NDArray[np.float64], tau: NDArray[np.float64], nu: int = 0
 ) -> NDArray[np.float64]: ...
+
+@final
+class TimeWarp:
+    """The C2 time warp through beat times (see :class:`retempo.BeatGrid`)."""
+
+    def __init__(self, beat_times: NDArray[np.float64]) -> None: ...
+    def evaluate(self, tau: NDArray[np.float64], nu: int = 0) -> NDArray[np.float64]: ...
+    def inverse(self, u: NDArray[np.float64]) -> NDArray[np.float64]: ...

@@ -119,6 +119,7 @@ _TYPES: dict[str, type] = {
     "keypose_error_max_deg": float,
     "keypose_timing_error_max_ms": float,
     "keypose_velocity_ratio_max": float,
+    "keyposes_missed": str,
     "retained_energy": str,
     "retained_energy_min": float,
     "detail_kept_fraction": float,
@@ -353,6 +354,12 @@ def _fill_measures(
     row["max_acceleration_ratio"] = acc
     target = grid.scaled(speed)
     row.update(keypose_stats(result, traj, grid, target, limits))
+    missed = getattr(rep, "keyposes_missed", None) or []
+    if missed:
+        row["keyposes_missed"] = "; ".join(
+            f"beat {m['beat']:.4g}: {m['error_deg']:.3g} deg, {_one_line(m['reason'])}"
+            for m in missed
+        )
     energy = np.asarray(rep.retained_energy, dtype=float)
     row["retained_energy"] = ";".join(f"{e:.4f}" for e in energy)
     row["retained_energy_min"] = _finite(energy.min()) if energy.size else None

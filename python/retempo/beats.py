@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from . import plugins
+from . import _core, plugins
 from ._validate import FloatArray, as_float_array, check_finite, finite_scalar, positive_scalar
 from .errors import RetempoError
 from .hookspecs import hookimpl
@@ -74,22 +74,41 @@ def _values(name: str, x: Any) -> tuple[FloatArray, bool]:
 
 
 class BeatGrid:
-    """Beat times in [s] and the piecewise-linear map between seconds and beats.
+    """Beat times in [s] and the map between seconds and beats.
 
     Args:
         times: Beat times in [s], strictly increasing, finite, at least 2.
 
-    Beyond the first and last beat the map continues linearly with the first
-    (respectively last) beat interval, so every time has a beat parameter and
-    ``to_time(to_beats(t)) == t`` everywhere (up to rounding).
+    The map is the C2 time warp that :func:`retempo.scale` plays a target
+    grid with: beat ``i`` is at ``times[i]`` exactly, and between beats the
+    tempo changes smoothly (a quintic per beat interval, linear where the
+    tempo is constant). So a keypose at a fractional beat of the target
+    grid is where ``to_time`` puts it, to round-off. Where the tempo changes
+    so abruptly that no such warp increases, the map is piecewise linear
+    between the beats instead. Beyond the first and last beat the map
+    continues linearly with the end tempo, so every time has a beat
+    parameter and ``to_time(to_beats(t)) == t`` everywhere (up to rounding).
     """
 
-    __slots__ = ("_t",)
+    __slots__ = ("_t", "_warp")
 
     def __init__(self, times: Any) -> None:
         t = _validated_times(times).copy()
         t.setflags(write=False)
         self._t = t
+        try:
+            self._warp: _core.TimeWarp | None = _core.TimeWarp(t)
+        except RetempoError:
+            self._warp = None
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (BeatGrid, (np.array(self._t),))
+
+    @property
+    def smooth(self) -> bool:
+        """Whether the map is the C2 warp (False: piecewise linear, the tempo
+        changing too abruptly somewhere for an increasing C2 warp)."""
+        return self._warp is not None
 
     @classmethod
     def from_bpm(
@@ -162,6 +181,9 @@ class BeatGrid:
         """Beat parameter of time(s) ``t`` [s]: a float for a scalar, else an array
         of ``t``'s shape."""
         arr, scalar = _values("t", t)
+        if self._warp is not None:
+            flat = self._warp.evaluate(np.ascontiguousarray(arr.reshape(-1), dtype=float), 0)
+            return _scalar_or_array(flat.reshape(arr.shape), scalar)
         i = self._segment(arr, self._t)
         t0 = self._t[i]
         u = i + (arr - t0) / (self._t[i + 1] - t0)
@@ -170,6 +192,9 @@ class BeatGrid:
     def to_time(self, u: Any) -> Any:
         """Time [s] of beat parameter(s) ``u``; a float for a scalar, else an array."""
         arr, scalar = _values("u", u)
+        if self._warp is not None:
+            flat = self._warp.inverse(np.ascontiguousarray(arr.reshape(-1), dtype=float))
+            return _scalar_or_array(flat.reshape(arr.shape), scalar)
         i = np.clip(np.floor(arr).astype(np.int64), 0, self.n_beats - 2)
         t0 = self._t[i]
         t = t0 + (arr - i) * (self._t[i + 1] - t0)

@@ -382,6 +382,7 @@ def fit_hierarchy(
     pin_values: Any = None,
     vanish_at: Any = None,
     residual: bool = True,
+    pin_levels: Any = None,
 ) -> Hierarchy:
     """Hierarchical decomposition of Sec. II-A: layer 0 is fitted to ``y``, and
     layer ``k`` (spacing ``spacing / 2**k``) to the residual of layers ``0..k-1``.
@@ -393,7 +394,13 @@ def fit_hierarchy(
     ``pin_at`` / ``pin_values`` make layer 0 pass exactly through the given
     postures and every finer layer through zero there: the coarsest layer
     alone carries the keyposes, so attenuating finer layers leaves them
-    untouched (Sec. III-A). ``vanish_at`` makes every layer but layer 0
+    untouched (Sec. III-A). ``pin_levels`` (one integer per pin, default 0)
+    names the layer that carries each pin instead: layers ``0..=level``
+    together pass through its posture with zero velocity, and the finer
+    ones vanish there. Layer ``k`` can carry pins two of its knot spacings
+    (``2 spacing / 2**k``) apart from every pin it carries or inherits, so
+    keyposes too close for layer 0 go to the first layer that has room
+    for them. ``vanish_at`` makes every layer but layer 0
     vanish at more parameters, leaving layer 0 free there.
 
     With ``residual=False`` the final residual ``y - hierarchy(u)`` is not
@@ -409,8 +416,16 @@ def fit_hierarchy(
     if vanish_at is not None:
         va = as_float_array("vanish_at", vanish_at, (0, 1)).reshape(-1)
         check_finite("vanish_at", va)
+    pl = None
+    if pin_levels is not None:
+        pl = [int(x) for x in np.asarray(pin_levels).reshape(-1)]
+        if pa is None or len(pl) != pa.size:
+            n_pins = 0 if pa is None else pa.size
+            raise RetempoError(f"pin_levels: need one layer per pin ({n_pins}), got {len(pl)}")
+        if any(x < 0 for x in pl):
+            raise RetempoError(f"pin_levels: layers are >= 0, got {min(pl)}")
     coefs, res = _core.fit_hierarchy(
-        uu, yy, o, h, n, int(levels), w, z, pa, pv, va, residual=bool(residual)
+        uu, yy, o, h, n, int(levels), w, z, pa, pv, va, residual=bool(residual), pin_levels=pl
     )
     layers = [UniformBSpline._from_core(c, h / 2**k, o) for k, c in enumerate(coefs)]
     return Hierarchy(layers, res)

@@ -450,8 +450,11 @@ class Performer:
             self._period, hi_h = period, lo + passes * period
         w = _sample_weights(u, kp_h, int(levels), positive_scalar("window", window), sparse)
         rest = plan.held[plan.scaled_columns] if robot is not None else np.mean(q, axis=0)
+        # The live tempo is not known yet: the reference reaches each keypose
+        # as the source tempo allows (faster beats degrade as they come).
+        kp_t = np.asarray(plan.source.to_time(kp_h), dtype=float) if kp_h.size else None
         hier, _, self._ref, self._ref_origin, self._ref_spacing = keypose_hierarchy(
-            u, q, kp_h, int(levels), origin, w, rest, lim
+            u, q, kp_h, int(levels), origin, w, rest, lim, keypose_times=kp_t
         )
         self._layers = [np.ascontiguousarray(layer.coefficients) for layer in hier.layers]
         self._origin, self._spacing = hier.origin, hier.spacing

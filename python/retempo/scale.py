@@ -11,21 +11,27 @@ beat, and as much detail is kept as the limits allow:
    keyposes in every layer (Eq. 10-12). The keypose postures are pinned in
    the coarsest layer and every finer layer vanishes there, so the keyposes
    survive any attenuation of detail (Insight 2) and blending between
-   segments cannot set them moving.
+   segments cannot set them moving. A keypose closer than two beats to
+   another is pinned in the coarsest finer layer with room for it
+   (:func:`_pin_levels`), and survives as long as that layer keeps its
+   weight there.
 2. A C2 time warp maps output time to beats through the target beat times,
    so velocities are limited in output time: dtheta/dt = dtheta/du du/dt.
 3. Per beat segment and joint the Rust core attenuates the layer weights from
    the finest layer down, in closed form, until the limits hold (Eq. 13-15,
    Fig. 6). Attenuating the coarsest layer draws the motion toward a
    reference (the curve through the keyposes, or the rest pose), never toward
-   zero. Neighbouring segments are joined by the quintic blend of Eq. 16-17
+   zero. The reference moves from keypose to keypose only as far as the
+   limits allow in the time between them, so a fully attenuated segment
+   always meets them; a keypose it cannot reach is reported with the
+   distance, the time and the limits. Neighbouring segments are joined by the quintic blend of Eq. 16-17
    and re-checked until nothing is violated.
 4. The final trajectory is verified exactly in continuous time (every
    polynomial piece of position, velocity and acceleration, blends included,
    through its extrema); a segment and joint is infeasible only where that
    verification finds the output beyond a limit.
-5. Where a joint still breaks a limit (keyposes that the robot cannot
-   connect in the time, say), the default policy ``"degrade"`` draws that
+5. Where a joint still breaks a limit (rare, after step 3: the tempo
+   changing within a move, say), the default policy ``"degrade"`` draws that
    joint's whole motion toward a centre pose, ``c + beta (theta - c)``, with
    the largest ``beta`` that the exact extremes allow: the result always
    respects the limits, and the report lists what was given up.
@@ -201,14 +207,21 @@ class ScaleResult:
         self.keypose_beats: FloatArray = keypose_beats
         self.keyposes: FloatArray = scaled.beat_times(keypose_beats)
         """Output times [s] of the keyposes (they sit on the target beats)."""
-        self.pinned: np.ndarray = np.zeros(keypose_beats.size, dtype=bool)
-        """Keyposes carried exactly by the coarsest layer: their posture and
-        zero velocity survive any weighting. Keyposes closer than a beat to a
-        pinned one keep zero velocity in every layer only."""
+        self.pin_levels: np.ndarray = np.full(keypose_beats.size, -1, dtype=np.int64)
+        """Per keypose, the layer that carries its posture and zero velocity
+        (-1: none). Layer 0 carries keyposes two beats apart, so they survive
+        any weighting of the detail; a closer one is carried by the coarsest
+        layer with room for it, and survives as long as that layer and the
+        coarser ones keep their full weight there."""
         self.report = report
         self.joint_names: tuple[str, ...] = plan.output_names
         self.scaled_joints: tuple[str, ...] = plan.scaled
         self.target_beats: BeatGrid = plan.target
+
+    @property
+    def pinned(self) -> np.ndarray:
+        """Which keyposes some layer carries exactly (``pin_levels >= 0``)."""
+        return self.pin_levels >= 0
 
     def evaluate(self, times: Any, nu: int = 0) -> FloatArray:
         """The continuous result at output times [s] (from the first sample to
@@ -278,19 +291,27 @@ def _keypose_beats(keyposes: Any, plan: Plan, positions: FloatArray) -> FloatArr
     return beats[(beats >= lo) & (beats <= hi)]
 
 
-def _pinnable(kp: FloatArray, spacing: float = 2.0) -> np.ndarray:
-    """Which keyposes layer 0 can carry exactly. Each pinned keypose takes two
-    constraints (posture and zero velocity) and, on a knot, touches only three
-    coefficients, while each knot spacing adds one coefficient: pins at least
-    two beats apart (greedily, in order) always fit. The others keep their
-    zero velocity where layer 0 has room for it."""
-    keep = np.zeros(kp.size, dtype=bool)
-    last = -np.inf
-    for i, b in enumerate(kp):
-        if b - last >= spacing - 1e-9:
-            keep[i] = True
-            last = b
-    return keep
+def _pin_levels(kp: FloatArray, levels: int, spacing: float = 1.0) -> np.ndarray:
+    """The layer that carries each keypose (-1: none can). Each pin takes two
+    constraints (posture and zero velocity) and, on a knot, touches only
+    three coefficients, while each knot spacing adds one coefficient: pins
+    at least two knot spacings apart always fit. So layer 0 takes the
+    keyposes two beats apart (greedily, in order), and each finer layer, with
+    half the spacing, the ones two of its spacings from every pin so far."""
+    level = np.full(kp.size, -1, dtype=np.int64)
+    for k in range(levels):
+        gap = 2.0 * spacing / 2**k - 1e-9
+        taken = np.sort(kp[level >= 0])
+        for i in np.flatnonzero(level < 0):
+            j = np.searchsorted(taken, kp[i])
+            near = min(
+                kp[i] - taken[j - 1] if j > 0 else np.inf,
+                taken[j] - kp[i] if j < taken.size else np.inf,
+            )
+            if near >= gap:
+                level[i] = k
+                taken = np.insert(taken, j, kp[i])
+    return level
 
 
 def keypose_hierarchy(
@@ -304,17 +325,28 @@ def keypose_hierarchy(
     lim: JointLimits,
     room: FloatArray | None = None,
     keep_beyond: bool = False,
+    keypose_times: FloatArray | None = None,
 ) -> tuple[Hierarchy, np.ndarray, FloatArray, float, float]:
     """The keypose-aware decomposition (Sec. III-A) and the reference curve
     that the coarsest layer is attenuated toward, shared by :func:`scale` and
     :class:`retempo.Performer`.
 
     The keypose postures are pinned in layer 0 (finer layers vanish there),
-    so attenuating detail never moves a keypose (Insight 2). With ``room``
+    so attenuating detail never moves a keypose (Insight 2). Keyposes closer
+    than two beats are pinned in the coarsest layer that has room for them
+    (:func:`_pin_levels`); attenuating that layer or a coarser one there
+    moves them. With ``room``
     [rad per joint] the pinned postures are kept twice that far inside the
     limits (with ``keep_beyond``, only those inside the range).
 
-    Returns ``(hierarchy, pinned mask, reference coefficients, origin, spacing)``.
+    With ``keypose_times`` [s], the output times of the keyposes, the
+    reference moves only as far between two keyposes as the joint's velocity
+    and acceleration limits allow in the time between them
+    (:func:`_reachable`), so that attenuating a segment fully always meets
+    the limits and no joint has to be attenuated as a whole.
+
+    Returns ``(hierarchy, pin levels, reference coefficients, origin,
+    spacing)``; a pin level is the layer carrying the keypose, -1 for none.
     """
     values = _interp_rows(kp, u, q)
     if room is not None:
@@ -323,7 +355,8 @@ def keypose_hierarchy(
             # The strict policy moves postures at a limit, not beyond it.
             inside = np.where((values >= lim.lower) & (values <= lim.upper), inside, values)
         values = inside
-    pinned = _pinnable(kp)
+    level = _pin_levels(kp, levels)
+    pinned = level >= 0
     hier = fit_hierarchy(
         u,
         q,
@@ -334,9 +367,36 @@ def keypose_hierarchy(
         zero_velocity_at=kp,
         pin_at=kp[pinned] if pinned.any() else None,
         pin_values=values[pinned] if pinned.any() else None,
+        pin_levels=level[pinned] if pinned.any() else None,
         residual=False,
     )
-    return (hier, pinned, *_reference(hier, kp[pinned], values[pinned], rest, lim))
+    # The reference has knots every 1/8 beat: it carries pins 1/4 beat apart.
+    ref_kp = (level >= 0) & (level <= 3)
+    ref_values = values[ref_kp]
+    if keypose_times is not None and ref_values.shape[0] > 1:
+        ref_values = _reachable(ref_values, np.asarray(keypose_times)[ref_kp], lim)
+    return (hier, level, *_reference(hier, kp[ref_kp], ref_values, rest, lim))
+
+
+# What the reference's move between keyposes (:func:`_ease`, ramp 1/4) needs
+# to cover a distance D in a time T: a peak speed of 4/3 D/T and a peak
+# acceleration of 8 D/T^2. The rest is headroom for the tempo changing
+# within the move and the spline's fit of it.
+_EASE_SPEED, _EASE_ACCEL, _REACH_SAFETY = 4.0 / 3.0, 8.0, 0.85
+
+
+def _reachable(values: FloatArray, times: FloatArray, lim: JointLimits) -> FloatArray:
+    """Keypose postures ``(n, joints)`` that the reference can join within
+    the limits at the output ``times`` [s]: in order, each posture is moved
+    toward the one before it until the move fits."""
+    dt = np.maximum(np.diff(times), 0.0)[:, None]
+    reach = _REACH_SAFETY * lim.velocity * dt / _EASE_SPEED
+    if lim.acceleration is not None:
+        reach = np.minimum(reach, _REACH_SAFETY * lim.acceleration * dt**2 / _EASE_ACCEL)
+    out = values.copy()
+    for i in range(1, out.shape[0]):
+        out[i] = np.clip(out[i], out[i - 1] - reach[i - 1], out[i - 1] + reach[i - 1])
+    return out
 
 
 def _boundaries(lo: float, hi: float, blend: float, per_beat: int) -> FloatArray:
@@ -529,16 +589,33 @@ def _missed_keyposes(
     ratio = np.abs(vel) / lim.velocity
     out = []
     names = result.scaled_joints
+    out_of_reach: dict[int, float] = {}  # joint -> beat of the last keypose out of reach
     for i in range(result.keyposes.size):
         bad = np.flatnonzero((err[i] > _KEPT_DEG) | (ratio[i] > _KEPT_SPEED))
         if not bad.size:
+            out_of_reach.clear()
             continue
         j = int(bad[np.argmax(err[i, bad])])
         name = names[j]
+        pair = _pair_reason(result, original, lim, i, j) if i > 0 else None
+        if pair is None and j in out_of_reach:
+            pair = (
+                f"{name}: follows the keypose at beat {out_of_reach[j]:.4g}, which is out "
+                "of reach, and cannot make up the difference in the time between them"
+            )
+        if pair is not None:
+            out_of_reach[j] = float(result.keypose_beats[i])
         if name in attenuated:
             reason = f"{name} attenuated to {attenuated[name]:.3g} of its motion to meet its limits"
+        elif pair is not None:
+            reason = pair
         elif not result.pinned[i]:
-            reason = "not pinned: closer than 2 beats to a pinned keypose"
+            reason = "not pinned: too close to other keyposes for the finest layer"
+        elif result.pin_levels[i] > 0:
+            reason = (
+                f"{name}: layer {result.pin_levels[i]}, which carries this keypose "
+                "(closer than 2 beats to another), attenuated there to meet its limits"
+            )
         else:
             reason = f"{name}: detail attenuated there to meet its limits"
         out.append(
@@ -552,6 +629,46 @@ def _missed_keyposes(
             }
         )
     return out
+
+
+def _rest_to_rest(distance: float, v: float, a: float | None) -> float:
+    """The shortest time [s] of a move over ``distance`` [rad] that starts
+    and ends at rest, with speed ``v`` and acceleration ``a`` limits."""
+    if a is None:
+        return distance / v
+    if distance <= v * v / a:
+        return 2.0 * math.sqrt(distance / a)
+    return distance / v + v / a
+
+
+def _pair_reason(
+    result: ScaleResult, original: FloatArray, lim: JointLimits, i: int, j: int
+) -> str | None:
+    """Why keypose ``i`` cannot be reached on joint ``j`` from keypose ``i-1``
+    in the time between them, or None when the move fits the reference."""
+    name = result.scaled_joints[j]
+    d = float(abs(original[i, j] - original[i - 1, j]))
+    dt = float(result.keyposes[i] - result.keyposes[i - 1])
+    v = float(lim.velocity[j])
+    a = None if lim.acceleration is None else float(lim.acceleration[j])
+    reach = _REACH_SAFETY * v * dt / _EASE_SPEED
+    if a is not None:
+        reach = min(reach, _REACH_SAFETY * a * dt * dt / _EASE_ACCEL)
+    if d <= reach * (1 + 1e-9):
+        return None
+    where = (
+        f"{name}: {d:.3g} rad from the keypose at beat {result.keypose_beats[i - 1]:.4g} "
+        f"in {dt:.3g} s"
+    )
+    limits = f"{v:.3g} rad/s" + ("" if a is None else f", {a:.3g} rad/s^2")
+    need = _rest_to_rest(d, v, a)
+    if need > dt:
+        return f"unreachable: {where}; any rest-to-rest move needs {need:.3g} s at {limits}"
+    return (
+        f"too far for a smooth move: {where}; a C2 rest-to-rest move within "
+        f"{limits} covers {reach:.3g} rad (a time-optimal one, with jumps in "
+        f"acceleration, needs {need:.3g} s)"
+    )
 
 
 def scale(
@@ -590,12 +707,15 @@ def scale(
         rate: Output rate [Hz]; default the robot's control rate, else the input's.
         blend: Blend length L of Eq. 16 [beats].
         policy: What to do where no weighting of the layers meets the limits.
-            ``"degrade"`` (default) attenuates the joints that still break a
-            limit toward a centre pose until they meet it, so a
+            ``"degrade"`` (default) first moves each keypose that the
+            limits cannot reach from the one before in the time between
+            them only as far as they allow (in the reference that fully
+            attenuated segments follow), then attenuates the joints that
+            still break a limit toward a centre pose until they meet it, so a
             limit-respecting result is always returned; the report lists what
             was given up (``problems``, ``adjustments``, ``keyposes_missed``)
             and one warning is logged. ``"error"`` raises
-            :class:`InfeasibleError` instead. ``"clamp"`` first clamps the
+            :class:`InfeasibleError` instead, keyposes out of reach included. ``"clamp"`` first clamps the
             motion (and so its keyposes) into the position range, then
             degrades. ``"stretch"`` first lengthens the target beats that
             cannot be met (this breaks beat sync; the report records it),
@@ -662,8 +782,24 @@ def scale(
     kp = _keypose_beats(keyposes, plan, src)
     w = _sample_weights(u, kp, int(levels), window, sparse)
     rest = plan.held[plan.scaled_columns] if robot is not None else np.mean(q, axis=0)
-    hier, pinned, ref, ref_origin, ref_spacing = keypose_hierarchy(
-        u, q, kp, int(levels), origin, w, rest, lim, room, keep_beyond=policy == "error"
+    hier, pin_levels, ref, ref_origin, ref_spacing = keypose_hierarchy(
+        u,
+        q,
+        kp,
+        int(levels),
+        origin,
+        w,
+        rest,
+        lim,
+        room,
+        keep_beyond=policy == "error",
+        # The strict policy reports unreachable keyposes as infeasible, and
+        # stretching needs them to know which beats to lengthen.
+        keypose_times=(
+            np.asarray(plan.target.to_time(kp), dtype=float)
+            if kp.size and policy in ("degrade", "clamp")
+            else None
+        ),
     )
     layers = [np.ascontiguousarray(layer.coefficients) for layer in hier.layers]
     bounds = _boundaries(lo, hi, blend, int(segments_per_beat))
@@ -784,7 +920,7 @@ def scale(
         exact=bool(is_exact),
     )
     result = ScaleResult(plan, scaled, kp, bounds, report, samples, affine)
-    result.pinned = pinned
+    result.pin_levels = pin_levels
     if kp.size:
         report.keyposes_missed = _missed_keyposes(result, original, lim, attenuated)
     if not feasible:

@@ -46,8 +46,14 @@ pub struct Samples<'a> {
     /// every finer layer through zero (with [`Samples::with_pins`]), so the
     /// coarsest layer alone carries the keyposes (Insight 2).
     pub pin_at: &'a [f64],
-    /// `(pin_at.len(), channels)` row-major targets of layer 0.
+    /// `(pin_at.len(), channels)` row-major postures.
     pub pin_values: &'a [f64],
+    /// Per pin, the layer that carries it (empty: all layer 0): the sum of
+    /// layers `0..=level` passes through the posture with zero velocity, and
+    /// the finer layers vanish there with zero velocity. Layers 0 and 1 can
+    /// carry pins two of their knot spacings apart; finer layers, closer
+    /// ones (see [`Samples::with_pin_levels`]).
+    pub pin_levels: &'a [u32],
     /// Parameters where every layer but layer 0 must vanish (layer 0 free).
     pub vanish_at: &'a [f64],
     /// Whether `y` still has to be proven finite: see [`Samples::deferred`].
@@ -114,6 +120,7 @@ impl<'a> Samples<'a> {
             zero_velocity_at,
             pin_at: &[],
             pin_values: &[],
+            pin_levels: &[],
             vanish_at: &[],
             y_unchecked: true,
         })
@@ -165,6 +172,46 @@ impl<'a> Samples<'a> {
         Ok(self)
     }
 
+    /// The same pins carried by the given layers (one per pin): a keypose too
+    /// close to the pins of the coarser layers is pinned in a finer one.
+    pub fn with_pin_levels(mut self, pin_levels: &'a [u32]) -> Result<Self> {
+        check_len("pin_levels", pin_levels.len(), self.pin_at.len())?;
+        self.pin_levels = pin_levels;
+        Ok(self)
+    }
+
+    /// The layer that carries pin `k`.
+    fn pin_level(&self, k: usize) -> usize {
+        self.pin_levels.get(k).map_or(0, |&l| l as usize)
+    }
+
+    /// The value targets of level `level`'s constraints, `(2 n_pins, channels)`:
+    /// the pins' value rows first, then their velocity rows. A pin carried
+    /// by this level takes the posture less `coarser` (the sum of the coarser
+    /// layers on this level's grid, when `level > 0`) and the opposite of its
+    /// velocity; every other target is zero.
+    fn level_targets(&self, grid: &Grid, level: usize, coarser: &[f64]) -> Result<Vec<f64>> {
+        let (n, ch) = (self.pin_at.len(), self.channels);
+        let mut out = vec![0.0; 2 * n * ch];
+        let mine: Vec<usize> = (0..n).filter(|&k| self.pin_level(k) == level).collect();
+        if mine.is_empty() {
+            return Ok(out);
+        }
+        let at: Vec<f64> = mine.iter().map(|&k| self.pin_at[k]).collect();
+        let (mut q, mut v) = (vec![0.0; at.len() * ch], vec![0.0; at.len() * ch]);
+        if level > 0 {
+            crate::bspline::evaluate(grid, coarser, ch, &at, 0, &mut q)?;
+            crate::bspline::evaluate(grid, coarser, ch, &at, 1, &mut v)?;
+        }
+        for (r, &k) in mine.iter().enumerate() {
+            for c in 0..ch {
+                out[k * ch + c] = self.pin_values[k * ch + c] - q[r * ch + c];
+                out[(n + k) * ch + c] = -v[r * ch + c];
+            }
+        }
+        Ok(out)
+    }
+
     /// The same samples where every layer but layer 0 vanishes at `vanish_at`.
     pub fn with_vanishing(mut self, vanish_at: &'a [f64]) -> Result<Self> {
         check_finite("vanish_at", vanish_at)?;
@@ -206,7 +253,8 @@ pub fn fit_values(grid: &Grid, s: &Samples, values: &[f64]) -> Result<Vec<f64>> 
     let chol = factor_level(normal, determined)?;
     chol.solve_in_place(&mut rhs, ch);
     if let Some(pj) = Projector::new(grid, &chol, s, 0)? {
-        pj.apply(&mut rhs, ch, Some(Targets::all(s)));
+        let values = s.level_targets(grid, 0, &[])?;
+        pj.apply(&mut rhs, ch, Some(Targets::all(s, &values)));
     }
     s.check_fitted(values, &rhs)?;
     Ok(rhs)
@@ -619,9 +667,9 @@ struct Targets<'a> {
 }
 
 impl<'a> Targets<'a> {
-    fn all(s: &Samples<'a>) -> Self {
+    fn all(s: &Samples<'_>, values: &'a [f64]) -> Self {
         Self {
-            values: s.pin_values,
+            values,
             channels: s.channels,
             c0: 0,
             cw: s.channels,
@@ -669,25 +717,36 @@ impl Projector {
         // Where the constraints outnumber the coefficients the later ones
         // give way: postures first, then the zero velocity of pinned keyposes.
         let mut raw: Vec<RawRow> = Vec::new();
+        let n_pins = s.pin_at.len();
         for (k, &v) in s.pin_at.iter().enumerate() {
             let (i, t) = grid.locate("pin_at", k, v)?;
-            raw.push((v, i, basis(t, 0), Some(k), 0));
+            if s.pin_level(k) <= level {
+                raw.push((v, i, basis(t, 0), Some(k), 0));
+            }
         }
         for (k, &v) in vanish.iter().enumerate() {
             let (i, t) = grid.locate("vanish_at", k, v)?;
             raw.push((v, i, basis(t, 0), None, 0));
         }
-        let mut pins = s.pin_at.to_vec();
-        pins.sort_by(f64::total_cmp);
+        // The pins this level carries or inherits, by parameter: their zero
+        // velocity targets the velocity row of the level's constraints.
+        let mut pins: Vec<(f64, usize)> = (0..n_pins)
+            .filter(|&k| s.pin_level(k) <= level)
+            .map(|k| (s.pin_at[k], k))
+            .collect();
+        pins.sort_by(|a, b| a.0.total_cmp(&b.0));
         for (k, &v) in s.zero_velocity_at.iter().enumerate() {
             let (i, t) = grid.locate("zero_velocity_at", k, v)?;
-            let pinned = pins.binary_search_by(|p| p.total_cmp(&v)).is_ok();
+            let pin = pins
+                .binary_search_by(|p| p.0.total_cmp(&v))
+                .ok()
+                .map(|j| n_pins + pins[j].1);
             raw.push((
                 v,
                 i,
                 basis(t, 1).map(|b| b / grid.spacing),
-                None,
-                if pinned { 1 } else { 2 },
+                pin,
+                if pin.is_some() { 1 } else { 2 },
             ));
         }
         raw.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -1408,17 +1467,23 @@ impl Level<'_> {
         let mut spare = pool::take_any(rows(top));
         for (k, mut x) in xs.into_iter().enumerate() {
             let len = rows(k);
-            // Layer 0 meets the pins' values; finer layers vanish there.
-            let targets = (k == 0 && !s.pin_at.is_empty()).then_some(Targets {
-                values: s.pin_values,
-                channels: s.channels,
-                c0,
-                cw,
-            });
             if k > 0 {
                 refine_into(&self.grids[k - 1], &total, width, &mut spare);
                 std::mem::swap(&mut total, &mut spare);
             }
+            // The layer carrying a pin meets what the coarser ones leave of
+            // its posture and velocity there; the finer layers vanish there.
+            let values = if s.pin_at.is_empty() {
+                Vec::new()
+            } else {
+                s.level_targets(&self.grids[k], k, &total[..len])?
+            };
+            let targets = (!values.is_empty()).then_some(Targets {
+                values: &values,
+                channels: s.channels,
+                c0,
+                cw,
+            });
             let projector = self.projectors[k].as_ref();
             if self.direct[k] {
                 // Smoothed level: the prior makes the fit of the residual
@@ -1587,6 +1652,56 @@ mod tests {
             assert!((q[k] - pin_values[k]).abs() < 1e-10, "posture {k}: {q:?}");
             assert!(v[k].abs() < 1e-10, "velocity at pin {k}: {v:?}");
         }
+    }
+
+    #[test]
+    fn a_pin_too_close_for_layer_0_is_carried_by_a_finer_layer() {
+        // Pins a beat apart: layer 0 (knots on the beats) carries every other
+        // one, layer 1 the rest. Sums of layers 0..=k meet every pin of
+        // level <= k with zero velocity.
+        let grid = Grid::new(0.0, 1.0, 10).unwrap();
+        let u: Vec<f64> = (0..=800).map(|k| k as f64 / 80.0).collect();
+        let y: Vec<f64> = u
+            .iter()
+            .map(|&x| (2.3 * x).sin() + 0.4 * (7.0 * x).cos())
+            .collect();
+        let pin_at = [2.0, 3.0, 4.0, 5.0, 6.5, 6.75];
+        let pin_values = [0.3, -0.6, 0.8, 0.1, -0.2, 0.4];
+        let levels = [0, 1, 0, 1, 0, 3];
+        let s = Samples::new(&u, &y, 1, None, &pin_at)
+            .unwrap()
+            .with_pins(&pin_at, &pin_values)
+            .unwrap()
+            .with_pin_levels(&levels)
+            .unwrap();
+        let layers = fit_hierarchy(&grid, 4, &s, None).unwrap();
+        let mut g = grid;
+        let (mut q, mut v) = (vec![0.0; 6], vec![0.0; 6]);
+        for (k, c) in layers.iter().enumerate() {
+            if k > 0 {
+                g = g.refined();
+            }
+            let (mut qk, mut vk) = (vec![0.0; 6], vec![0.0; 6]);
+            evaluate(&g, c, 1, &pin_at, 0, &mut qk).unwrap();
+            evaluate(&g, c, 1, &pin_at, 1, &mut vk).unwrap();
+            for p in 0..6 {
+                q[p] += qk[p];
+                v[p] += vk[p];
+                if levels[p] <= k as u32 {
+                    assert!(
+                        (q[p] - pin_values[p]).abs() < 1e-9,
+                        "layer {k} pin {p}: {q:?}"
+                    );
+                    assert!(v[p].abs() < 1e-9, "layer {k} pin {p} velocity: {v:?}");
+                }
+            }
+        }
+        assert!(Samples::new(&u, &y, 1, None, &[])
+            .unwrap()
+            .with_pins(&pin_at, &pin_values)
+            .unwrap()
+            .with_pin_levels(&levels[..2])
+            .is_err());
     }
 
     #[test]

@@ -256,7 +256,8 @@ fn fit<'py>(
 /// Hierarchical decomposition (Sec. II-A); returns (layers, residual).
 #[pyfunction]
 #[pyo3(signature = (u, y, origin, spacing, n_intervals, levels, weights=None,
-    zero_velocity_at=None, pin_at=None, pin_values=None, vanish_at=None, residual=true))]
+    zero_velocity_at=None, pin_at=None, pin_values=None, vanish_at=None, residual=true,
+    pin_levels=None))]
 #[allow(clippy::too_many_arguments)]
 #[allow(clippy::type_complexity)]
 fn fit_hierarchy<'py>(
@@ -273,6 +274,7 @@ fn fit_hierarchy<'py>(
     pin_values: Option<PyReadonlyArray2<'py, f64>>,
     vanish_at: Option<PyReadonlyArray1<'py, f64>>,
     residual: bool,
+    pin_levels: Option<Vec<u32>>,
 ) -> PyResult<(
     Vec<Bound<'py, PyArray2<f64>>>,
     Option<Bound<'py, PyArray2<f64>>>,
@@ -288,6 +290,14 @@ fn fit_hierarchy<'py>(
     let mut s = samples(uu, yy, ch, w, z, pins(&pin_at, &pin_values)?)?;
     if let Some(v) = &vanish_at {
         s = s.with_vanishing(slice("vanish_at", v)?).map_err(to_py)?;
+    }
+    if let Some(l) = &pin_levels {
+        if let Some(&bad) = l.iter().find(|&&l| l as usize >= levels) {
+            return Err(RetempoError::new_err(format!(
+                "pin_levels: layer {bad} does not exist in a {levels}-layer hierarchy"
+            )));
+        }
+        s = s.with_pin_levels(l).map_err(to_py)?;
     }
     let m = uu.len();
     // SAFETY: fit_hierarchy_into overwrites every element of the residual and

@@ -1,0 +1,170 @@
+"""Every keypose is kept, or the report says why (issue 13, item 2).
+
+Keyposes closer than two beats are pinned in the coarsest layer with room
+for them; the beat map of a grid is the warp the result is played with, so
+a keypose lands on its target beat to round-off; a keypose that the limits
+cannot reach in the time available is reported with the distance, the time
+and the limit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import retempo
+from retempo import batch
+from retempo.bspline import fit_hierarchy
+from retempo.examples import robot_dance
+from retempo.scale import _pin_levels, _rest_to_rest
+
+
+@given(
+    st.lists(st.floats(0.0, 40.0, allow_nan=False), min_size=0, max_size=40, unique=True),
+    st.integers(1, 6),
+)
+def test_pin_levels_keep_two_knot_spacings_per_layer(beats, levels):
+    kp = np.sort(np.array(beats, dtype=float))
+    level = _pin_levels(kp, levels)
+    assert level.shape == kp.shape
+    assert np.all((level >= -1) & (level < levels))
+    for k in range(levels):
+        taken = np.sort(kp[(level >= 0) & (level <= k)])
+        # Every pin a layer carries or inherits is two of its spacings apart.
+        assert np.all(np.diff(taken) >= 2.0 / 2**k - 1e-9)
+    # Layer 0 takes the greedy two-beat subset; a keypose is left out only
+    # when even the finest layer has no room for it.
+    for i in np.flatnonzero(level < 0):
+        others = kp[level >= 0]
+        assert np.min(np.abs(others - kp[i])) < 2.0 / 2 ** (levels - 1)
+
+
+@given(st.integers(0, 2**32 - 1))
+def test_each_layer_carries_its_pins(seed):
+    rng = np.random.default_rng(seed)
+    u = np.linspace(0.0, 12.0, 1201)
+    y = np.stack([np.sin(rng.uniform(1, 4) * u + rng.uniform(0, 6)) for _ in range(3)], axis=1)
+    y += 0.3 * np.sin(rng.uniform(6, 12) * u)[:, None]
+    kp = np.sort(
+        rng.choice(np.arange(1.0, 11.0, 0.2), size=int(rng.integers(1, 12)), replace=False)
+    )
+    values = np.stack([np.interp(kp, u, y[:, j]) for j in range(3)], axis=1)
+    level = _pin_levels(kp, 5)
+    keep = level >= 0
+    hier = fit_hierarchy(
+        u,
+        y,
+        5,
+        1.0,
+        origin=0.0,
+        zero_velocity_at=kp,
+        pin_at=kp[keep],
+        pin_values=values[keep],
+        pin_levels=level[keep],
+    )
+    for k in range(5):
+        upto = kp[keep & (level <= k)]
+        if not upto.size:
+            continue
+        pos = sum(hier.layers[j](upto) for j in range(k + 1))
+        vel = sum(hier.layers[j](upto, 1) for j in range(k + 1))
+        want = values[keep & (level <= k)]
+        assert np.abs(pos - want).max() < 1e-8, k
+        assert np.abs(vel).max() < 1e-8, k
+
+
+def test_pin_levels_are_checked():
+    u = np.linspace(0.0, 4.0, 101)
+    y = np.sin(u)[:, None]
+    with pytest.raises(retempo.RetempoError, match="pin_levels"):
+        fit_hierarchy(u, y, 3, 1.0, pin_at=[1.0, 2.0], pin_values=[[0.1], [0.2]], pin_levels=[0])
+    with pytest.raises(retempo.RetempoError, match="pin_levels: layer 3"):
+        fit_hierarchy(u, y, 3, 1.0, pin_at=[1.0], pin_values=[[0.1]], pin_levels=[3])
+
+
+def test_beat_map_is_the_warp_the_result_plays():
+    rng = np.random.default_rng(3)
+    times = np.cumsum(np.r_[0.0, 0.5 * (1 + 0.08 * rng.standard_normal(30))])
+    grid = retempo.BeatGrid(times)
+    assert grid.smooth
+    u = np.linspace(-2.0, 33.0, 701)
+    t = grid.to_time(u)
+    assert np.all(np.diff(t) > 0)
+    assert np.allclose(grid.to_beats(t), u, atol=1e-9)
+    assert np.allclose(grid.to_time(np.arange(31.0)), times, atol=1e-12)
+    # A constant tempo is the line through the beats.
+    steady = retempo.BeatGrid.from_bpm(120, count=9)
+    assert np.allclose(steady.to_time([0.25, 3.5, 7.75]), [0.125, 1.75, 3.875], atol=1e-12)
+
+
+def test_a_tempo_too_abrupt_for_a_smooth_warp_maps_linearly():
+    grid = retempo.BeatGrid([0.0, 1.0, 1.05, 2.05])
+    assert not grid.smooth
+    assert grid.to_time(1.5) == pytest.approx(1.025)
+    assert grid.to_beats(grid.to_time(2.25)) == pytest.approx(2.25)
+
+
+@pytest.mark.parametrize("speed", [1.0, 1.3])
+def test_close_keyposes_land_on_a_jittery_grid(speed):
+    robot = retempo.load_robot("hrp2")
+    traj, dance = robot_dance(robot, n_beats=12)
+    rng = np.random.default_rng(5)
+    t = dance.beats.times
+    jitter = np.r_[0.0, np.cumsum(np.diff(t) * 0.06 * rng.standard_normal(t.size - 1))]
+    grid = retempo.BeatGrid(t + jitter)
+    beats_kp = np.array([2.0, 2.6, 3.4, 5.0, 5.5, 7.0, 8.25, 8.75])
+    result = retempo.scale(traj, grid, speed=speed, robot=robot, keyposes=beats_kp)
+    assert np.any(result.pin_levels > 0)
+    lim = retempo.limits_for(robot).subset(result.scaled_joints)
+    stats = batch.keypose_stats(result, traj, grid, grid.scaled(speed), lim)
+    assert stats["keypose_timing_error_max_ms"] < 1e-3
+    missed = {round(m["beat"], 6) for m in result.report.keyposes_missed}
+    assert stats["n_kept"] + len(missed) == beats_kp.size
+    if speed == 1.0:
+        # Nothing needs attenuating at the dance's own tempo: every keypose is kept.
+        assert stats["n_kept"] == beats_kp.size, result.report.keyposes_missed
+    for m in result.report.keyposes_missed:
+        # Faster, the detail that carries a close keypose may have to give way.
+        assert "attenuated there" in m["reason"] or m["reason"].startswith("unreachable")
+
+
+def test_rest_to_rest_time():
+    assert _rest_to_rest(1.0, 2.0, None) == pytest.approx(0.5)
+    # Triangular: D = a T^2 / 4.
+    assert _rest_to_rest(0.25, 10.0, 1.0) == pytest.approx(1.0)
+    # Trapezoidal: D / v + v / a.
+    assert _rest_to_rest(10.0, 1.0, 2.0) == pytest.approx(10.5)
+
+
+def test_unreachable_keypose_is_reported_with_distance_time_and_limit():
+    robot = retempo.load_robot("hrp2")
+    traj, dance = robot_dance(robot, n_beats=10)
+    name = "RARM_JOINT0"
+    lim = retempo.limits_for(robot).subset([name])
+    j = traj.index(name)
+    pos = traj.positions.copy()
+    # Two stop poses half a beat apart, most of the joint's range apart.
+    t_a, t_b = dance.beats.to_time(4.0), dance.beats.to_time(4.5)
+    span = lim.upper[0] - lim.lower[0]
+    lo, hi = lim.lower[0] + 0.05 * span, lim.upper[0] - 0.05 * span
+    ramp = np.clip((traj.times - t_a) / (t_b - t_a), 0.0, 1.0)
+    pos[:, j] = lo + (hi - lo) * ramp * ramp * (3 - 2 * ramp)
+    jumpy = retempo.JointTrajectory(pos, traj.joint_names, times=traj.times)
+    result = retempo.scale(jumpy, dance.beats, speed=1.0, robot=robot, keyposes=[4.0, 4.5])
+    assert result.report.feasible
+    assert not result.report.degraded
+    (miss,) = result.report.keyposes_missed
+    assert miss["joint"] == name
+    assert miss["reason"].startswith(f"unreachable: {name}:")
+    acc = None if lim.acceleration is None else float(lim.acceleration[0])
+    need = _rest_to_rest(hi - lo, float(lim.velocity[0]), acc)
+    assert f"{need:.3g} s" in miss["reason"]
+    assert need > result.keyposes[1] - result.keyposes[0]
+    # Only this move gives way: the output holds the limits everywhere.
+    all_lim = retempo.limits_for(robot).subset(result.scaled_joints)
+    tt = np.linspace(result.trajectory.times[0], result.trajectory.times[-1], 8001)
+    cols = [result.joint_names.index(n) for n in all_lim.names]
+    v = np.abs(result.evaluate(tt, 1)[:, cols])
+    assert np.all(v <= all_lim.velocity * (1 + 1e-9))
