@@ -119,6 +119,7 @@ _TYPES: dict[str, type] = {
     "keypose_error_max_deg": float,
     "keypose_timing_error_max_ms": float,
     "keypose_velocity_ratio_max": float,
+    "n_keyposes_reported": int,
     "keyposes_missed": str,
     "retained_energy": str,
     "retained_energy_min": float,
@@ -355,6 +356,7 @@ def _fill_measures(
     target = grid.scaled(speed)
     row.update(keypose_stats(result, traj, grid, target, limits))
     missed = getattr(rep, "keyposes_missed", None) or []
+    row["n_keyposes_reported"] = len(missed)
     if missed:
         row["keyposes_missed"] = "; ".join(
             f"beat {m['beat']:.4g}: {m['error_deg']:.3g} deg, {_one_line(m['reason'])}"
@@ -437,8 +439,9 @@ def keypose_stats(result: Any, trajectory: Any, source: Any, target: Any, limits
         np.asarray(trajectory.times, dtype=float),
         np.asarray(trajectory.positions, dtype=float)[:, src_cols],
     )
-    times = result.trajectory.times
-    at = np.clip(t_out, times[0], times[-1])
+    # A keypose may fall after the last output sample: the result's curve
+    # spans up to the last beat played.
+    at = t_out
     posture_deg = np.degrees(np.abs(result.evaluate(at, 0)[:, cols] - original).max(axis=1))
     vratio = (np.abs(result.evaluate(at, 1)[:, cols]) / np.asarray(limits.velocity)).max(axis=1)
     kept = (

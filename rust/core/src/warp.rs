@@ -273,7 +273,9 @@ impl TimeWarp {
             }
             let step = (next - s).abs();
             s = next;
-            if step <= 1e-16 || hi - lo <= 1e-16 {
+            // Newton converges quadratically: once a step is at round-off
+            // (s is in [0, 1]), the next would only oscillate in the last bit.
+            if step <= 4.0 * f64::EPSILON || hi - lo <= 4.0 * f64::EPSILON {
                 break;
             }
         }
