@@ -17,7 +17,7 @@ PIP_PROGRESS := $(if $(CI),-q,)
 # Headless OpenGL for MuJoCo's offscreen renderer (EGL, with OSMesa as fallback).
 SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6
 
-.PHONY: install system-deps demo test test-rust test-python lint bench corpus fuzz-limits fuzz-parsers clean
+.PHONY: install system-deps demo test test-rust test-python lint bench corpus corpus-perform fuzz-limits fuzz-parsers clean
 
 system-deps:
 	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
@@ -77,6 +77,14 @@ corpus: install
 		--robot ../shared/robots/hrp4c/HRP4Cmain.urdf \
 		--speed 0.5 --speed 1.0 --speed 1.2 --speed 1.5 --speed 2.0 \
 		--beats motion --beats 120bpm -o $(CORPUS_OUT)
+
+# The live performer on every take and bundled robot: the take's own beats,
+# and a +-20 % tempo ramp, against the offline result.
+PERFORM_OUT ?= out/corpus/perform.csv
+corpus-perform: install
+	$(VENV)/bin/retempo batch --data ../shared/data --robot hrp2 --robot jvrc1 \
+		--robot ../shared/robots/hrp4c/HRP4Cmain.urdf \
+		--speed 1.0 --beats motion --perform -o $(PERFORM_OUT)
 
 bench: install
 	$(PY) benches/bench_bspline.py

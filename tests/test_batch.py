@@ -266,3 +266,38 @@ def test_summary_counts_per_robot_and_speed():
     assert hrp2[:5] == ["hrp2", "1", "2", "50.0", "50.0"]
     assert hrp2[5:] == ["1.200", "-", "0.500", "2.00"]
     assert lines[-1] == "errors: InfeasibleError 1, RetempoError 1"
+
+
+def test_perform_columns_measure_the_live_performer(shared):
+    """``perform=True`` follows the target beats, and a +-20 % ramp of them,
+    and measures the performance independently: limits on a 16x grid, how
+    much it dances against the offline result, the longest pose held."""
+    (case,) = batch.corpus_cases(
+        shared / "data",
+        robots=["hrp2"],
+        speeds=[1.2],
+        beat_sources=["120bpm"],
+        take="05_05",
+        perform=True,
+    )
+    row = batch.run_case(case)
+    assert row["ok"], row["error"]
+    assert row["perform"] is True
+    assert row["perform_max_position_violation_rad"] <= 1e-9
+    assert row["perform_max_velocity_ratio"] <= 1 + 1e-6
+    assert row["perform_rms_velocity_ratio"] >= 0.5
+    assert row["perform_hold_beats"] <= max(2.0, row["perform_hold_offline_beats"])
+    assert row["perform_stop"].split("; ") == ["motion ended", "motion ended"]
+    # Not performing is another case (another key), with empty columns.
+    plain = batch.Case(case.take, case.skeleton, case.fps, "hrp2", 1.2, "120bpm")
+    assert plain.key != case.key
+    row2 = batch.run_case(plain)
+    assert row2["perform_stop"] is None and row2["perform"] is False
+
+
+def test_longest_hold():
+    t = np.linspace(0.0, 4.0, 401)
+    v = np.ones((t.size, 2))
+    v[(t >= 1.0) & (t <= 2.5), :] = 0.0
+    assert batch.longest_hold(t, v, [1.0, 1.0]) == pytest.approx(1.5, abs=0.011)
+    assert batch.longest_hold(t, np.ones((t.size, 2)), [1.0, 1.0]) == 0.0

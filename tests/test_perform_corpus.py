@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import retempo
+from retempo.batch import longest_hold
 from retempo.perform import Performer
 
 TAKES = {
@@ -46,16 +47,6 @@ def _dense(p: Performer, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return q, v
 
 
-def _longest_still(t: np.ndarray, v: np.ndarray, velocity: np.ndarray) -> float:
-    """Longest time [s] over which every joint moves at under 1 % of its limit."""
-    still = np.all(np.abs(v) <= 0.01 * velocity, axis=1)
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], still.astype(int), [0]])))
-    runs = edges.reshape(-1, 2)
-    if not runs.size:
-        return 0.0
-    return float(max(t[min(b, t.size - 1)] - t[a] for a, b in runs))
-
-
 @pytest.mark.parametrize("ramp", [0.0, 0.2], ids=["own-beats", "ramp20"])
 @pytest.mark.parametrize("name", list(TAKES))
 def test_performer_dances_the_corpus(shared, name, ramp):
@@ -87,8 +78,8 @@ def test_performer_dances_the_corpus(shared, name, ramp):
     rms, rms_offline = np.sqrt(np.mean(v[dancing] ** 2)), np.sqrt(np.mean(vo**2))
     assert rms >= 0.5 * rms_offline, (rms, rms_offline)
     beat = float(np.mean(np.diff(heard)))
-    held = _longest_still(t[dancing], v[dancing], lim.velocity) / beat
-    held_offline = _longest_still(to, vo, lim.velocity) / beat
+    held = longest_hold(t[dancing], v[dancing], lim.velocity) / beat
+    held_offline = longest_hold(to, vo, lim.velocity) / beat
     assert held <= max(2.0, held_offline), f"held a pose for {held:.2f} beats"
     stops = [e["reason"] for e in p.log if e["kind"] == "stop"]
     assert stops in (["motion ended"], ["beats stopped"]), stops
@@ -112,6 +103,6 @@ def test_looped_take_dances_to_the_end_of_the_song(shared):
     assert np.all(q <= lim.upper + 1e-9) and np.all(q >= lim.lower - 1e-9)
     assert (np.abs(v) / lim.velocity).max() <= 1 + 1e-6
     dancing = (t >= heard[2]) & (t <= heard[-1])
-    assert _longest_still(t[dancing], v[dancing], lim.velocity) <= 2 * 60.0 / 128.0
+    assert longest_hold(t[dancing], v[dancing], lim.velocity) <= 2 * 60.0 / 128.0
     moving = t[np.abs(v).max(axis=1) > 1e-3]
     assert moving[-1] >= heard[-1]

@@ -429,3 +429,30 @@ def test_bundled_robot_name_is_kept_over_a_third_party_one(fresh_registry, tmp_p
     assert factory.__module__.startswith("retempo_hrp2")
     infos = {p.name: p for p in registry.plugins()}
     assert infos["hrp2"].bundled and not infos["fake-hrp2"].bundled
+
+
+def test_robot_files_load_through_registered_loaders(fresh_registry, tmp_path):
+    """``load_robot(path)`` picks the loader registered for the file's suffix:
+    MJCF is built in, ``.urdf`` comes from the retempo-urdf plugin, and a
+    third-party plugin can add its own format."""
+    loaders = registry.get("robot_loaders")
+    assert {".xml", ".mjcf", ".urdf"} <= set(loaders)
+    seen = []
+
+    class Plugin:
+        @retempo.hookimpl
+        def register_robot_loaders(self, register):
+            def load(path, **options):
+                seen.append((path.name, options))
+                return toy_robot("from_file")
+
+            register(".toy", load)
+
+    registry.register_plugin(Plugin(), name="toy-format")
+    f = tmp_path / "bot.toy"
+    f.write_text("toy\n")
+    robot = load_robot(f, colour="red")
+    assert robot.name == "from_file" and seen == [("bot.toy", {"colour": "red"})]
+    with pytest.raises(RetempoError, match=r"unknown robot file type '\.nope'.*\.toy"):
+        (tmp_path / "bot.nope").write_text("?")
+        load_robot(tmp_path / "bot.nope")

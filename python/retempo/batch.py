@@ -54,7 +54,9 @@ __all__ = [
     "corpus_cases",
     "default_policy",
     "keypose_stats",
+    "longest_hold",
     "measure_limits",
+    "perform_stats",
     "read_rows",
     "run",
     "run_case",
@@ -81,7 +83,7 @@ BEAT_SOURCES = ("motion", "120bpm")
 SUBJECT_FPS = {"05": 120.0, "60": 60.0, "61": 60.0}
 """Frame rates of the CMU subjects in the shared data (AMC files do not store it)."""
 
-KEY_COLUMNS = ("take", "robot", "speed", "beat_source", "policy", "simulate")
+KEY_COLUMNS = ("take", "robot", "speed", "beat_source", "policy", "simulate", "perform")
 """A case's identity: rows with the same values are the same case (for resume)."""
 
 # Column name -> type, in output order.
@@ -92,6 +94,7 @@ _TYPES: dict[str, type] = {
     "beat_source": str,
     "policy": str,
     "simulate": bool,
+    "perform": bool,
     "take_name": str,
     "robot_name": str,
     "skeleton": str,
@@ -128,6 +131,12 @@ _TYPES: dict[str, type] = {
     "sim_fell": bool,
     "sim_fall_time_s": float,
     "sim_max_tracking_error_rad": float,
+    "perform_stop": str,
+    "perform_rms_velocity_ratio": float,
+    "perform_hold_beats": float,
+    "perform_hold_offline_beats": float,
+    "perform_max_velocity_ratio": float,
+    "perform_max_position_violation_rad": float,
     "warnings": str,
     "seconds": float,
 }
@@ -156,6 +165,10 @@ class Case:
             ``"NNNbpm"`` (a fixed grid from the take's first frame).
         policy: :func:`retempo.scale`'s ``policy``; default its own default.
         simulate: Also play the result in MuJoCo (:func:`retempo.simulate`).
+        perform: Also follow the target beats live with a
+            :class:`retempo.Performer`, once as they are and once under a
+            +-20 % tempo ramp, and measure it against the offline result
+            (see :func:`perform_stats`).
     """
 
     take: str
@@ -166,11 +179,20 @@ class Case:
     beat_source: str = "motion"
     policy: str = field(default_factory=default_policy)
     simulate: bool = False
+    perform: bool = False
 
     @property
-    def key(self) -> tuple[str, str, float, str, str, bool]:
+    def key(self) -> tuple[str, str, float, str, str, bool, bool]:
         """The values of :data:`KEY_COLUMNS`."""
-        return _key(self.take, self.robot, self.speed, self.beat_source, self.policy, self.simulate)
+        return _key(
+            self.take,
+            self.robot,
+            self.speed,
+            self.beat_source,
+            self.policy,
+            self.simulate,
+            self.perform,
+        )
 
     def execute(self, row: dict[str, Any]) -> None:
         """Run the pipeline, filling ``row`` (see :data:`COLUMNS`) as it goes;
@@ -178,8 +200,18 @@ class Case:
         _pipeline(self, row)
 
 
-def _key(take: Any, robot: Any, speed: Any, beats: Any, policy: Any, sim: Any) -> tuple:
-    return (str(take), str(robot), float(speed), str(beats), str(policy), _as_bool(sim))
+def _key(
+    take: Any, robot: Any, speed: Any, beats: Any, policy: Any, sim: Any, perform: Any = False
+) -> tuple:
+    return (
+        str(take),
+        str(robot),
+        float(speed),
+        str(beats),
+        str(policy),
+        _as_bool(sim),
+        _as_bool(perform),
+    )
 
 
 def _as_bool(v: Any) -> bool:
@@ -189,7 +221,8 @@ def _as_bool(v: Any) -> bool:
 
 
 def _row_key(row: Mapping[str, Any]) -> tuple:
-    return _key(*(row[c] for c in KEY_COLUMNS))
+    # Rows written before the performer column have none: they did not perform.
+    return _key(*(row.get(c) if c != "perform" else row.get(c) or False for c in KEY_COLUMNS))
 
 
 def _empty_row(case: Case) -> dict[str, Any]:
@@ -201,6 +234,7 @@ def _empty_row(case: Case) -> dict[str, Any]:
         beat_source=str(case.beat_source),
         policy=str(case.policy),
         simulate=bool(case.simulate),
+        perform=bool(case.perform),
         take_name=Path(str(case.take)).stem,
         robot_name=_robot_label(case.robot),
         skeleton=None if case.skeleton is None else str(case.skeleton),
@@ -314,6 +348,9 @@ def _pipeline(case: Case, row: dict[str, Any]) -> None:
         row["stage"] = "measure"
         limits = limits_for(robot).subset(result.scaled_joints)
         _fill_measures(row, result, traj, grid, limits, case.speed)
+        if case.perform:
+            row["stage"] = "perform"
+            row.update(perform_stats(traj, grid, robot, case.speed))
         if case.simulate:
             row["stage"] = "simulate"
             from .sim import simulate
@@ -458,6 +495,91 @@ def keypose_stats(result: Any, trajectory: Any, source: Any, target: Any, limits
     return out
 
 
+def longest_hold(t: Any, v: Any, velocity: Any) -> float:
+    """Longest time [s] over which every joint moves at under 1 % of its
+    ``velocity`` limit, from velocities ``v`` ``(len(t), joints)`` at the
+    sorted times ``t`` [s]."""
+    t = np.asarray(t, dtype=float)
+    still = np.all(np.abs(np.asarray(v)) <= 0.01 * np.asarray(velocity), axis=1)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], still.astype(int), [0]])))
+    runs = edges.reshape(-1, 2)
+    if not runs.size:
+        return 0.0
+    return float(max(t[min(b, t.size - 1)] - t[a] for a, b in runs))
+
+
+RAMP = 0.2
+"""Tempo ramp of the performer's second run: the heard beat intervals go
+from ``1 - RAMP`` to ``1 + RAMP`` times the target's."""
+
+
+def perform_stats(trajectory: Any, source: Any, robot: Any, speed: float) -> dict[str, Any]:
+    """Performer columns of a row: a :class:`retempo.Performer` of
+    ``trajectory`` (source beats ``source``) hears the target beats
+    (``source.scaled(speed)``), then the same under a +-:data:`RAMP` tempo
+    ramp. Per run, on a grid 16x denser than its control rate from the
+    first beat on: the largest position violation and ``|v| / v_max``; the
+    RMS joint velocity while dancing (count-in to last beat) over the offline
+    :func:`retempo.scale` result's at the same beats; the longest pose held
+    (every joint under 1 % of its limit) in beats, beside the offline
+    result's. The columns hold the worse of the two runs, and the stop
+    reasons of both."""
+    from .perform import Performer
+    from .scale import scale
+
+    target = np.asarray(source.scaled(speed).times, dtype=float)
+    d = np.diff(target) / np.linspace(1.0 - RAMP, 1.0 + RAMP, target.size - 1)
+    ramped = np.concatenate([[target[0]], target[0] + np.cumsum(d)])
+    out: dict[str, Any] = {
+        "perform_rms_velocity_ratio": math.inf,
+        "perform_hold_beats": 0.0,
+        "perform_hold_offline_beats": 0.0,
+        "perform_max_velocity_ratio": 0.0,
+        "perform_max_position_violation_rad": 0.0,
+    }
+    stops = []
+    p = Performer(trajectory, source, robot=robot)
+    lim = p.limits
+    cols = np.array([p.joint_names.index(n) for n in lim.names], dtype=int)
+    for heard in (target, ramped):
+        t_end = float(list(p.stream(heard))[-1][0])
+        stop = [e["reason"] for e in p.log if e["kind"] == "stop"]
+        stops.append(stop[-1] if stop else "none")
+        t = np.arange(float(heard[0]), t_end, 1.0 / (16.0 * p.rate))
+        states = [p.state(float(x)) for x in t]
+        q = np.array([s[0][cols] for s in states]).reshape(t.size, cols.size)
+        v = np.array([s[1][cols] for s in states]).reshape(t.size, cols.size)
+        pos = np.maximum(q - lim.upper, lim.lower - q).max(initial=0.0)
+        out["perform_max_position_violation_rad"] = max(
+            out["perform_max_position_violation_rad"], float(max(pos, 0.0))
+        )
+        out["perform_max_velocity_ratio"] = max(
+            out["perform_max_velocity_ratio"], float((np.abs(v) / lim.velocity).max(initial=0.0))
+        )
+        offline = scale(trajectory, source, target_beats=heard, robot=robot)
+        to = offline.trajectory.times
+        ocols = [offline.joint_names.index(n) for n in lim.names]
+        vo = offline.evaluate(to, 1)[:, ocols]
+        dancing = (t >= heard[min(p.count_in, heard.size - 1)]) & (t <= heard[-1])
+        rms = float(np.sqrt(np.mean(v[dancing] ** 2))) if dancing.any() else 0.0
+        rms_offline = float(np.sqrt(np.mean(vo**2)))
+        if rms_offline > 0:
+            out["perform_rms_velocity_ratio"] = min(
+                out["perform_rms_velocity_ratio"], rms / rms_offline
+            )
+        beat = float(np.mean(np.diff(heard)))
+        out["perform_hold_beats"] = max(
+            out["perform_hold_beats"], longest_hold(t[dancing], v[dancing], lim.velocity) / beat
+        )
+        out["perform_hold_offline_beats"] = max(
+            out["perform_hold_offline_beats"], longest_hold(to, vo, lim.velocity) / beat
+        )
+    out["perform_stop"] = "; ".join(stops)
+    if not math.isfinite(out["perform_rms_velocity_ratio"]):
+        out["perform_rms_velocity_ratio"] = None
+    return out
+
+
 def detail_kept(result: Any, trajectory: Any, source: Any, target: Any) -> float | None:
     """The share of the original's detail (the band above a quarter beat) that
     the output reproduces, as in :mod:`retempo.compare`: the original played at
@@ -532,6 +654,7 @@ def corpus_cases(
     *,
     policy: str | None = None,
     take: str | Sequence[str] | None = None,
+    perform: bool = False,
 ) -> list[Case]:
     """Every take of the shared data folder x ``robots`` x ``speeds`` x ``beat_sources``.
 
@@ -541,6 +664,7 @@ def corpus_cases(
     ``("hrp2", "jvrc1", <data_dir>/../robots/hrp4c/HRP4Cmain.urdf)``.
     ``policy``: default :func:`default_policy`. ``take``: a glob (or several) on
     the file name or stem (``"05_*"``, ``"*.bvh"``) keeps only the takes matched.
+    ``perform``: also measure the live performer (:attr:`Case.perform`).
     """
     root = Path(os.path.abspath(os.fspath(data_dir)))
     if not root.is_dir():
@@ -566,7 +690,7 @@ def corpus_cases(
             )
         ]
     return [
-        Case(path, skel, fps, robot, float(speed), str(beats), policy, bool(simulate))
+        Case(path, skel, fps, robot, float(speed), str(beats), policy, bool(simulate), perform)
         for path, skel, fps in takes
         for robot in specs
         for speed in speeds
@@ -1036,6 +1160,11 @@ def _default_data() -> str | None:
 @click.option("--scheduler", default=None, help=f"Dask scheduler address (or ${SCHEDULER_ENV}).")
 @click.option("--simulate", is_flag=True, help="Also play each result in MuJoCo.")
 @click.option(
+    "--perform",
+    is_flag=True,
+    help="Also follow the target beats live (and a +-20 %% tempo ramp) with the performer.",
+)
+@click.option(
     "-o",
     "--output",
     type=click.Path(dir_okay=False),
@@ -1060,6 +1189,7 @@ def batch_command(
     jobs: int | None,
     scheduler: str | None,
     simulate: bool,
+    perform: bool,
     output: str,
     resume: bool,
     take_globs: tuple[str, ...],
@@ -1076,6 +1206,7 @@ def batch_command(
         simulate=simulate,
         policy=policy,
         take=take_globs or None,
+        perform=perform,
     )
     if not cases:
         raise RetempoError(

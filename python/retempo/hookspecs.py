@@ -30,6 +30,14 @@ def register_robots(register: Register) -> None:
 
 
 @hookspec
+def register_robot_loaders(register: Register) -> None:
+    """Provide robot file loaders: ``register(suffix, loader)``, where
+    ``suffix`` is a file name ending such as ``".urdf"`` (lower case, with
+    the dot) and ``loader(path, **options)`` returns a :class:`retempo.Robot`.
+    :func:`retempo.load_robot` picks the loader by the file's suffix."""
+
+
+@hookspec
 def register_limit_policies(register: Register) -> None:
     """Provide limit policies: ``register(name, policy)``, where
     ``policy(robot, **options)`` returns a :class:`retempo.JointLimits`."""
@@ -49,6 +57,7 @@ def register_beat_sources(register: Register) -> None:
 
 KINDS: dict[str, Any] = {
     "robots": register_robots,
+    "robot_loaders": register_robot_loaders,
     "limit_policies": register_limit_policies,
     "keypose_detectors": register_keypose_detectors,
     "beat_sources": register_beat_sources,

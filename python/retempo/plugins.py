@@ -63,7 +63,12 @@ __all__ = [
 
 log = logging.getLogger("retempo.plugins")
 
-DEFAULT_PLUGINS: list[str] = ["retempo.beats", "retempo.keyposes", "retempo.limits"]
+DEFAULT_PLUGINS: list[str] = [
+    "retempo.beats",
+    "retempo.keyposes",
+    "retempo.limits",
+    "retempo.robots",
+]
 """Modules of retempo itself that register as plugins, the same way third-party ones do."""
 
 BUNDLED_PLUGINS: dict[str, str] = {
@@ -81,6 +86,7 @@ OVERRIDE_ENV = "RETEMPO_OVERRIDE_PLUGINS"
 
 _LABELS = {
     "robots": "robot",
+    "robot_loaders": "robot loader",
     "limit_policies": "limit policy",
     "keypose_detectors": "keypose detector",
     "beat_sources": "beat source",

@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike
 
 from ._validate import FloatArray, as_float_array, positive_scalar
 from .errors import RetempoError
+from .hookspecs import hookimpl
 from .limits import JointLimits
 
 if TYPE_CHECKING:
@@ -716,18 +717,18 @@ def load_robot(name_or_path: str | os.PathLike[str] | Robot, **options: Any) -> 
         suffix = path.suffix.lower()
         if not path.exists():
             raise RetempoError(f"{path}: robot file not found")
+        from . import plugins
+
+        loaders = plugins.get("robot_loaders")
+        if suffix in loaders:
+            return _call_loader(loaders[suffix], path, options)
         if suffix == ".urdf":
-            try:
-                from retempo_urdf import load_urdf
-            except ImportError:
-                raise RetempoError(
-                    f"{path}: loading URDF needs the retempo-urdf plugin"
-                    " (pip install plugins/retempo-urdf)"
-                ) from None
-            return _call_loader(load_urdf, path, options)
-        if suffix in (".xml", ".mjcf"):
-            return _call_loader(load_mjcf, path, options)
-        raise RetempoError(f"{path}: unknown robot file type (use .urdf or MJCF .xml)")
+            raise RetempoError(
+                f"{path}: loading URDF needs the retempo-urdf plugin"
+                " (pip install plugins/retempo-urdf)"
+            )
+        known = ", ".join(sorted(loaders)) or "none"
+        raise RetempoError(f"{path}: unknown robot file type {suffix!r} (loaders for: {known})")
 
     from . import plugins
 
@@ -744,3 +745,10 @@ def load_robot(name_or_path: str | os.PathLike[str] | Robot, **options: Any) -> 
             f"robot {name!r}: its factory returned {type(robot).__name__}, not Robot"
         )
     return robot
+
+
+@hookimpl
+def register_robot_loaders(register: Any) -> None:
+    """MJCF files, built in: ``.xml`` and ``.mjcf``."""
+    register(".xml", load_mjcf)
+    register(".mjcf", load_mjcf)

@@ -24,8 +24,8 @@ beat, and as much detail is kept as the limits allow:
    zero. The reference moves from keypose to keypose only as far as the
    limits allow in the time between them, so a fully attenuated segment
    always meets them; a keypose it cannot reach is reported with the
-   distance, the time and the limits. Neighbouring segments are joined by the quintic blend of Eq. 16-17
-   and re-checked until nothing is violated.
+   distance, the time and the limits. Neighbouring segments are joined by
+   the quintic blend of Eq. 16-17 and re-checked until nothing is violated.
 4. The final trajectory is verified exactly in continuous time (every
    polynomial piece of position, velocity and acceleration, blends included,
    through its extrema); a segment and joint is infeasible only where that
@@ -715,8 +715,9 @@ def scale(
             limit-respecting result is always returned; the report lists what
             was given up (``problems``, ``adjustments``, ``keyposes_missed``)
             and one warning is logged. ``"error"`` raises
-            :class:`InfeasibleError` instead, keyposes out of reach included. ``"clamp"`` first clamps the
-            motion (and so its keyposes) into the position range, then
+            :class:`InfeasibleError` instead, keyposes out of reach included.
+            ``"clamp"`` first clamps the motion (and so its keyposes) into
+            the position range, then
             degrades. ``"stretch"`` first lengthens the target beats that
             cannot be met (this breaks beat sync; the report records it),
             then degrades.

@@ -1265,5 +1265,6 @@ def load_urdf(
 
 
 @hookimpl
-def register_robots(register: Any) -> None:
-    """Nothing by name: URDF robots are loaded by path through :func:`retempo.load_robot`."""
+def register_robot_loaders(register: Any) -> None:
+    """``.urdf`` files, by path through :func:`retempo.load_robot`."""
+    register(".urdf", load_urdf)
