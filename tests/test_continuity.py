@@ -3,7 +3,8 @@ on random motions, limits, tempos and policies.
 
 At every segment boundary, and at the edges of the blend around it, the
 position, velocity and acceleration must not jump: their change across a
-gap of 2e shrinks in proportion to e (a jump would stay put as e shrinks).
+gap of 2e shrinks with e, by at least 3x from e = 1e-6 s to 1e-7 s (about
+10x for a continuous quantity; a jump would stay put).
 """
 
 from __future__ import annotations
@@ -75,12 +76,12 @@ def test_scaled_output_is_c2_across_segments_and_blends(p):
     t = t[(t > t0 + 1e-3) & (t < t1 - 1e-3)]
     if not t.size:
         return
-    wide, narrow = _jumps(result, t, 1e-5), _jumps(result, t, 1e-6)
+    wide, narrow = _jumps(result, t, 1e-6), _jumps(result, t, 1e-7)
     # Scale of each quantity, so that round-off in the differences passes.
     scale = np.stack([np.abs(result.evaluate(t, nu)).max(axis=0) + 1.0 for nu in range(3)])[
         :, None, :
     ]
-    assert np.all(narrow <= 0.2 * wide + 1e-8 * scale), (
+    assert np.all(narrow <= 0.3 * wide + 1e-9 * scale), (
         "a jump at",
-        t[np.argmax((narrow - 0.2 * wide).max(axis=(0, 2)))],
+        t[np.argmax((narrow - 0.3 * wide).max(axis=(0, 2)))],
     )

@@ -16,9 +16,9 @@ from hypothesis import strategies as st
 
 import retempo
 from retempo import batch
+from retempo._decomposition import pin_levels, rest_to_rest
 from retempo.bspline import fit_hierarchy
 from retempo.examples import robot_dance
-from retempo.scale import _pin_levels, _rest_to_rest
 
 
 @given(
@@ -27,7 +27,7 @@ from retempo.scale import _pin_levels, _rest_to_rest
 )
 def test_pin_levels_keep_two_knot_spacings_per_layer(beats, levels):
     kp = np.sort(np.array(beats, dtype=float))
-    level = _pin_levels(kp, levels)
+    level = pin_levels(kp, levels)
     assert level.shape == kp.shape
     assert np.all((level >= -1) & (level < levels))
     for k in range(levels):
@@ -51,7 +51,7 @@ def test_each_layer_carries_its_pins(seed):
         rng.choice(np.arange(1.0, 11.0, 0.2), size=int(rng.integers(1, 12)), replace=False)
     )
     values = np.stack([np.interp(kp, u, y[:, j]) for j in range(3)], axis=1)
-    level = _pin_levels(kp, 5)
+    level = pin_levels(kp, 5)
     keep = level >= 0
     hier = fit_hierarchy(
         u,
@@ -131,11 +131,11 @@ def test_close_keyposes_land_on_a_jittery_grid(speed):
 
 
 def test_rest_to_rest_time():
-    assert _rest_to_rest(1.0, 2.0, None) == pytest.approx(0.5)
+    assert rest_to_rest(1.0, 2.0, None) == pytest.approx(0.5)
     # Triangular: D = a T^2 / 4.
-    assert _rest_to_rest(0.25, 10.0, 1.0) == pytest.approx(1.0)
+    assert rest_to_rest(0.25, 10.0, 1.0) == pytest.approx(1.0)
     # Trapezoidal: D / v + v / a.
-    assert _rest_to_rest(10.0, 1.0, 2.0) == pytest.approx(10.5)
+    assert rest_to_rest(10.0, 1.0, 2.0) == pytest.approx(10.5)
 
 
 def test_unreachable_keypose_is_reported_with_distance_time_and_limit():
@@ -159,7 +159,7 @@ def test_unreachable_keypose_is_reported_with_distance_time_and_limit():
     assert miss["joint"] == name
     assert miss["reason"].startswith(f"unreachable: {name}:")
     acc = None if lim.acceleration is None else float(lim.acceleration[0])
-    need = _rest_to_rest(hi - lo, float(lim.velocity[0]), acc)
+    need = rest_to_rest(hi - lo, float(lim.velocity[0]), acc)
     assert f"{need:.3g} s" in miss["reason"]
     assert need > result.keyposes[1] - result.keyposes[0]
     # Only this move gives way: the output holds the limits everywhere.

@@ -18,6 +18,26 @@ from retempo.limits import JointLimits
 from retempo.perform import Performer
 
 
+def _perform(*args: str) -> dict:
+    """``retempo perform ARGS --report``: the report it writes; raises the
+    command's error as the API would."""
+    import json
+    import pathlib
+    import tempfile
+
+    from click.testing import CliRunner
+
+    from retempo.cli import main
+
+    with tempfile.TemporaryDirectory() as tmp:
+        report = pathlib.Path(tmp) / "report.json"
+        res = CliRunner().invoke(main, ["perform", *args, "--report", str(report)])
+        if res.exception is not None and not isinstance(res.exception, SystemExit):
+            raise res.exception
+        assert res.exit_code == 0, res.output
+        return json.loads(report.read_text())
+
+
 @pytest.fixture(scope="module")
 def hrp2():
     return retempo.load_robot("hrp2")
@@ -262,41 +282,42 @@ def test_count_in_and_hold_before_start(performer):
     assert not [e for e in performer.log if e["kind"] == "replan"]
 
 
-def test_unreadable_audio_is_a_clear_error(tmp_path):
+def test_unreadable_audio_is_a_clear_error(tmp_path, dance):
     pytest.importorskip("librosa")
-    from retempo.perform import perform_cli
+    from click.testing import CliRunner
 
+    from retempo.cli import main
+
+    traj, _ = dance
+    motion = tmp_path / "dance.npz"
+    traj.save(motion)
     bad = tmp_path / "song.wav"
     bad.write_text("not audio")
-    with pytest.raises(RetempoError, match="song.wav"):
-        perform_cli(
-            "synthetic", None, None, "hrp2", str(bad), None, None, None,
-            str(tmp_path / "o.npz"), None, None,
-        )  # fmt: skip
+    out = tmp_path / "o.npz"
+    args = ["perform", str(motion), "--robot", "hrp2", "--audio", str(bad), "-o", str(out)]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code != 0 and "song.wav" in res.output
+    assert not out.exists()
 
 
 def test_perform_cli_with_beats_file(tmp_path, dance):
-    from retempo.perform import perform_cli
-
     traj, d = dance
     motion = tmp_path / "dance.npz"
     traj.save(motion)
     heard = ramp_beats(_n_beats(dance), 100.0, 120.0)
     beats_file = tmp_path / "beats.txt"
     beats_file.write_text("\n".join(f"{x:.6f}" for x in heard) + "\n")
-    out, report = tmp_path / "out.npz", tmp_path / "r.json"
-    data = perform_cli(
-        str(motion), None, None, "hrp2", None, str(beats_file), 100.0, None,
-        str(out), str(report), None,
+    out = tmp_path / "out.npz"
+    data = _perform(
+        str(motion), "--robot", "hrp2", "--beats", str(beats_file), "--source-bpm", "100",
+        "-o", str(out),
     )  # fmt: skip
     result = retempo.JointTrajectory.load(out)
     assert result.joint_names == tuple(retempo.load_robot("hrp2").joint_names)
     assert data["max_position_violation_rad"] == 0.0
     assert data["max_velocity_ratio"] <= 1 + 1e-6
     assert data["replans"] >= heard.size - 3
-    import json
-
-    assert json.loads(report.read_text())["beats"] == heard.size
+    assert data["beats"] == heard.size
 
 
 @given(
@@ -557,17 +578,15 @@ def test_loop_needs_two_beats(hrp2, dance):
 
 
 def test_perform_cli_loop(tmp_path, dance):
-    from retempo.perform import perform_cli
-
     traj, d = dance
     motion = tmp_path / "dance.npz"
     traj.save(motion)
     heard = ramp_beats(d.beats.n_beats + 20, 110.0, 110.0)
     beats_file = tmp_path / "beats.txt"
     beats_file.write_text("\n".join(f"{x:.6f}" for x in heard) + "\n")
-    data = perform_cli(
-        str(motion), None, None, "hrp2", None, str(beats_file), 100.0, None,
-        str(tmp_path / "out.npz"), None, None, loop=True,
+    data = _perform(
+        str(motion), "--robot", "hrp2", "--beats", str(beats_file), "--source-bpm", "100",
+        "-o", str(tmp_path / "out.npz"), "--loop",
     )  # fmt: skip
     assert [s["reason"] for s in data["stops"]] == ["beats stopped"]
     assert data["max_velocity_ratio"] <= 1 + 1e-6

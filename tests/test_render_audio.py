@@ -177,14 +177,24 @@ def test_ffmpeg_failure_names_the_file_and_keeps_the_old_one(hrp2, tmp_path, mon
 
 def test_perform_cli_renders_the_song(hrp2, tmp_path, monkeypatch):
     pytest.importorskip("librosa", reason="beat tracking needs librosa")
-    from retempo.examples import robot_dance
-    from retempo.perform import _click_track, perform_cli
+    from click.testing import CliRunner
+
+    from retempo.cli import main
+    from retempo.examples import click_track, robot_dance
+
+    def perform(render_to):
+        res = CliRunner().invoke(
+            main,
+            ["perform", str(motion), "--robot", "hrp2", "--audio", str(song), "-o", str(out),
+             "--render", str(render_to)],
+        )  # fmt: skip
+        assert res.exit_code == 0, res.output
 
     traj, dance = robot_dance(hrp2)
     motion = tmp_path / "dance.npz"
     traj.save(motion)
     song = tmp_path / "drums.wav"
-    _click_track(song, 1.0 + np.arange(dance.beats.n_beats + 2) * 60 / 150)
+    click_track(song, 1.0 + np.arange(dance.beats.n_beats + 2) * 60 / 150)
     digest = sha256(song)
     # The CLI renders at 640x480, 30 fps: keep the test fast.
     real = render_module.render
@@ -194,8 +204,7 @@ def test_perform_cli_renders_the_song(hrp2, tmp_path, monkeypatch):
         lambda *a, **k: real(*a, **{**k, "fps": 5, "width": W, "height": H}),
     )
     out, video = tmp_path / "o.npz", tmp_path / "o.mp4"
-    perform_cli(str(motion), None, None, "hrp2", str(song), None, None, None,
-                str(out), None, str(video))  # fmt: skip
+    perform(video)
     played = JointTrajectory.load(out)
     assert stream_kinds(video) == ["Video", "Audio"]
     frames = n_video_frames(video)
@@ -215,6 +224,5 @@ def test_perform_cli_renders_the_song(hrp2, tmp_path, monkeypatch):
     assert sha256(song) == digest
     # A .gif of the same performance stays silent, without an error.
     gif = tmp_path / "o.gif"
-    perform_cli(str(motion), None, None, "hrp2", str(song), None, None, None,
-                str(out), None, str(gif))  # fmt: skip
+    perform(gif)
     assert gif.stat().st_size > 0

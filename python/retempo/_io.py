@@ -182,3 +182,30 @@ def atomic_write_path(path: str | Path, write: Callable[[str], None]) -> None:
                 os.close(rd)
 
     _replace_via_temporary(path, fill, f".{p.stem}.", p.suffix)
+
+
+def plain(value: Any) -> Any:
+    """``value`` with numpy arrays and scalars made plain Python (lists,
+    floats, ints) and non-finite floats made ``None``, for JSON."""
+    import math
+
+    import numpy as np
+
+    if isinstance(value, np.ndarray):
+        return [plain(x) for x in value.tolist()]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, (list, tuple)):
+        return [plain(x) for x in value]
+    if isinstance(value, dict):
+        return {k: plain(x) for k, x in value.items()}
+    return value
+
+
+def write_json(path: str | Path, data: Any) -> None:
+    """``data`` (see :func:`plain`) as indented JSON, written atomically."""
+    import json
+
+    atomic_write_text(path, json.dumps(plain(data), indent=2) + "\n")

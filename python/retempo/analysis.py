@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ._interp import interp_rows
 from ._validate import FloatArray, as_float_array, check_finite, int_at_least
 from .errors import RetempoError
 
@@ -144,13 +145,6 @@ def common_beats(takes: Any, samples_per_beat: int = 32) -> FloatArray:
     return _common_grid(_takes(takes), int_at_least("samples_per_beat", samples_per_beat, 1))
 
 
-def _interp_rows(x: FloatArray, xp: FloatArray, fp: FloatArray) -> FloatArray:
-    """Linear interpolation of every column of ``fp`` (len(xp), ...) at ``x``."""
-    i = np.clip(np.searchsorted(xp, x, side="right") - 1, 0, xp.shape[0] - 2)
-    w = ((x - xp[i]) / (xp[i + 1] - xp[i])).reshape((-1,) + (1,) * (fp.ndim - 1))
-    return fp[i] * (1.0 - w) + fp[i + 1] * w
-
-
 def align_takes(takes: Any, samples_per_beat: int = 32, *, return_beats: bool = False) -> Any:
     """Resample every take onto the common beat parameter ``u = k / samples_per_beat``.
 
@@ -170,7 +164,7 @@ def align_takes(takes: Any, samples_per_beat: int = 32, *, return_beats: bool = 
     """
     prepared = _takes(takes)
     u = _common_grid(prepared, int_at_least("samples_per_beat", samples_per_beat, 1))
-    aligned = np.stack([_interp_rows(u, uf, a) for a, _, _, uf in prepared])
+    aligned = np.stack([interp_rows(u, uf, a) for a, _, _, uf in prepared])
     return (aligned, u) if return_beats else aligned
 
 
@@ -220,7 +214,7 @@ def beat_offsets(
     for a, _, _, uf in prepared:
         k0, k1 = math.ceil(float(uf[0]) * spb - 1e-9), math.floor(float(uf[-1]) * spb + 1e-9)
         u = np.arange(k0, k1 + 1, dtype=float) / spb
-        sampled.append((k0, _interp_rows(u, uf, a).reshape(u.shape[0], -1)))
+        sampled.append((k0, interp_rows(u, uf, a).reshape(u.shape[0], -1)))
     ref_k0, ref = sampled[0]
     out = np.zeros(len(prepared), dtype=np.int64)
     for i, (k0, x) in enumerate(sampled[1:], start=1):

@@ -44,6 +44,7 @@ from typing import Any
 import click
 import numpy as np
 
+from ._interp import interp_rows
 from .errors import RetempoError
 
 __all__ = [
@@ -442,11 +443,6 @@ def measure_limits(
     return pos, vel, (acc if amax is not None else None)
 
 
-def _interp_columns(x: Any, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
-    x = np.asarray(x, dtype=float)
-    return np.stack([np.interp(x, xp, fp[:, j]) for j in range(fp.shape[1])], axis=-1)
-
-
 def keypose_stats(result: Any, trajectory: Any, source: Any, target: Any, limits: Any):
     """Keypose columns of a row: each keypose of ``result`` (output times
     ``result.keyposes``, source beats ``result.keypose_beats``) against its
@@ -471,7 +467,7 @@ def keypose_stats(result: Any, trajectory: Any, source: Any, target: Any, limits
     timing_ms = np.abs(t_out - np.asarray(target.to_time(kb), dtype=float)) * 1e3
     cols = np.array([result.joint_names.index(n) for n in limits.names], dtype=int)
     src_cols = [trajectory.index(n) for n in limits.names]
-    original = _interp_columns(
+    original = interp_rows(
         np.asarray(source.to_time(kb), dtype=float),
         np.asarray(trajectory.times, dtype=float),
         np.asarray(trajectory.positions, dtype=float)[:, src_cols],
@@ -594,7 +590,7 @@ def detail_kept(result: Any, trajectory: Any, source: Any, target: Any) -> float
     out_cols = [result.trajectory.index(n) for n in names]
     q = np.asarray(result.trajectory.positions, dtype=float)[:, out_cols]
     src_t = np.asarray(source.to_time(target.to_beats(t)), dtype=float)
-    ref = _interp_columns(
+    ref = interp_rows(
         src_t,
         np.asarray(trajectory.times, dtype=float),
         np.asarray(trajectory.positions, dtype=float)[:, [trajectory.index(n) for n in names]],

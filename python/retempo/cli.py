@@ -465,7 +465,7 @@ def demo(
         if robot_name:
             _demo_scale(robot_name, n_beats, levels, out_dir, written)
         if perform:
-            from .perform import demo_perform
+            from .examples import demo_perform
 
             click.echo("")
             # Its summary is printed after the bar, not onto it.
@@ -1055,7 +1055,8 @@ def perform_cmd(
     """Follow live beats (from a song or a beat file) with MOTION on ROBOT,
     re-planning at every beat within the joint limits."""
     from . import beats as beat_sources
-    from .perform import Performer, _report, _write_json
+    from ._io import write_json
+    from .perform import Performer, performance_report
     from .robots import load_robot
     from .trajectory import JointTrajectory
 
@@ -1095,9 +1096,9 @@ def perform_cmd(
         written.add(output)
         if report_path:
             with _progress.step("measuring"):
-                data = _report(performer, beat_times, out)
+                data = performance_report(performer, beat_times, out)
             data["log"] = performer.log
-            _write_json(report_path, data)
+            write_json(report_path, data)
             written.add(report_path)
         if render_path:
             from .render import AUDIO_SUFFIXES, render

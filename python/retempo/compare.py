@@ -9,9 +9,11 @@ from typing import Any
 import numpy as np
 
 from . import baselines
+from ._decomposition import keypose_beats
+from ._interp import interp_rows
 from ._plan import resolve
 from .errors import InfeasibleError
-from .scale import _interp_rows, _keypose_beats, scale
+from .scale import scale
 from .trajectory import JointTrajectory
 
 __all__ = ["Comparison", "compare"]
@@ -86,7 +88,7 @@ def compare(
     :attr:`Comparison.feasible` is False."""
     common = dict(speed=speed, target_beats=target_beats, robot=robot, limits=limits, rate=rate)
     plan = resolve(trajectory, beats, **common)
-    kp = _keypose_beats(keyposes, plan, plan.source_columns())
+    kp = keypose_beats(keyposes, plan, plan.source_columns())
     notes = []
     outputs: dict[str, JointTrajectory] = {}
     infeasible = None
@@ -105,7 +107,7 @@ def compare(
     outputs["pollard"] = baselines.pollard(trajectory, beats, **common)
     lim = plan.limits
     src = plan.source_columns()
-    kp_src = _interp_rows(plan.source.to_time(kp), trajectory.times, src)
+    kp_src = interp_rows(plan.source.to_time(kp), trajectory.times, src)
     kp_times = np.asarray(plan.target.to_time(kp), dtype=float)
     beat = float(np.median(np.diff(plan.target.times)))
 
@@ -128,7 +130,7 @@ def compare(
         v = np.diff(q, axis=0) / np.diff(t.times)[:, None]
         viol = float(max(0.0, np.max(q - lim.upper), np.max(lim.lower - q)))
         if kp.size:
-            at = _interp_rows(kp_times, t.times, q)
+            at = interp_rows(kp_times, t.times, q)
             kp_err = float(np.degrees(np.median(np.abs(at - kp_src).max(axis=1))))
             stops = _stop_times(t, cols, kp_times, 0.25 * beat)
             tempo = float(np.nanmean(np.abs(stops - kp_times)) * 1e3)

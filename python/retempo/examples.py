@@ -23,8 +23,10 @@ velocities are exact (no finite differences).
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -33,7 +35,14 @@ from ._validate import FloatArray, int_at_least, positive_scalar
 from .beats import BeatGrid
 from .errors import RetempoError
 
-__all__ = ["SyntheticDance", "robot_dance", "synthetic_dance", "synthetic_takes"]
+__all__ = [
+    "SyntheticDance",
+    "click_track",
+    "demo_perform",
+    "robot_dance",
+    "synthetic_dance",
+    "synthetic_takes",
+]
 
 _JOINT_NAMES = [
     "l_shoulder_pitch",
@@ -292,3 +301,69 @@ def robot_dance(robot: Any, **kwargs: Any) -> tuple[Any, SyntheticDance]:
     if dance.times[0] == 0.0:
         return JointTrajectory(positions, names, rate=dance.fps), dance
     return JointTrajectory(positions, names, times=dance.times), dance
+
+
+def click_track(path: str | os.PathLike[str], beat_times: FloatArray, sr: int = 22050) -> None:
+    """A drum-like WAV at ``path``: a kick on every beat [s], a hi-hat
+    between, a little noise; written atomically. Needs ``soundfile``."""
+    import soundfile
+
+    from ._io import atomic_write_path
+
+    n = int((beat_times[-1] + 1.0) * sr)
+    y = np.random.default_rng(0).normal(0.0, 0.01, n)
+    k = np.arange(int(0.15 * sr)) / sr
+    kick = np.sin(2 * np.pi * (60 + 90 * np.exp(-k * 30)) * k) * np.exp(-k * 25)
+    hat = np.random.default_rng(1).normal(0.0, 1.0, int(0.04 * sr)) * np.exp(
+        -np.arange(int(0.04 * sr)) / sr * 120
+    )
+    for i, t in enumerate(beat_times):
+        s = int(t * sr)
+        y[s : s + kick.size] += 0.8 * kick[: max(0, min(kick.size, n - s))]
+        if i + 1 < beat_times.size:
+            m = int(0.5 * (t + beat_times[i + 1]) * sr)
+            y[m : m + hat.size] += 0.2 * hat[: max(0, min(hat.size, n - m))]
+    y /= max(1.0, float(np.max(np.abs(y))))
+    pcm = y.astype(np.float32)
+    atomic_write_path(path, lambda tmp: soundfile.write(tmp, pcm, sr, format="WAV"))
+
+
+def demo_perform(out_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """``retempo demo --perform``: synthesise a drum track accelerating from
+    100 to 130 BPM, track its beats, perform the synthetic dance on ``hrp2``,
+    write ``perform.wav``, ``perform.npz`` and ``perform.json`` into
+    ``out_dir`` and print a summary. Returns the report."""
+    from ._io import write_json
+    from .beats import from_audio
+    from .perform import Performer, performance_report, stream_trajectory
+    from .robots import load_robot
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    robot = load_robot("hrp2")
+    traj, dance = robot_dance(robot)
+    # Tempo rises linearly 100 -> 130 BPM over the beats the dance needs (+ count-in).
+    n = dance.beats.n_beats + 2
+    bpm = np.linspace(100.0, 130.0, n - 1)
+    truth = np.concatenate([[0.5], 0.5 + np.cumsum(60.0 / bpm)])
+    wav = out / "perform.wav"
+    click_track(wav, truth)
+    tracked = from_audio(wav)
+    performer = Performer(traj, dance.beats, robot=robot)
+    result = stream_trajectory(performer, tracked.times)
+    result.save(out / "perform.npz")
+    data = performance_report(performer, tracked.times, result)
+    hits = np.min(np.abs(tracked.times[:, None] - truth[None, :]), axis=0) <= 0.03
+    data["tracked_beats_within_30ms"] = float(np.mean(hits))
+    data["log"] = performer.log
+    write_json(out / "perform.json", data)
+    hit = 100 * data["tracked_beats_within_30ms"]
+    bpm0, bpm1 = data["tempo_bpm"]["start"], data["tempo_bpm"]["end"]
+    print(
+        f"perform demo: {tracked.n_beats} beats tracked ({hit:.0f} % within 30 ms), "
+        f"tempo {bpm0:.0f} -> {bpm1:.0f} BPM, {data['replans']} re-plans, "
+        f"max velocity / limit {data['max_velocity_ratio']:.3f}, "
+        f"position violation {data['max_position_violation_rad']:.2g} rad; "
+        f"wrote {wav}, {out / 'perform.npz'}, {out / 'perform.json'}"
+    )
+    return data

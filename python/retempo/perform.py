@@ -83,25 +83,23 @@ Design choices (documented behaviour):
 from __future__ import annotations
 
 import bisect
-import json
 import logging
 import math
-import os
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from . import _core
+from ._decomposition import keypose_beats, keypose_hierarchy, sample_weights, segment_boundaries
+from ._interp import interp_rows
 from ._plan import resolve
 from ._validate import FloatArray, as_float_array, check_finite, int_at_least, positive_scalar
 from .errors import RetempoError
 from .limits import JointLimits
-from .scale import _boundaries, _interp_rows, _keypose_beats, _sample_weights, keypose_hierarchy
-from .trajectory import JointTrajectory, atomic_write_text
+from .trajectory import JointTrajectory
 
-__all__ = ["Performer", "demo_perform", "perform_cli"]
+__all__ = ["Performer", "performance_report", "stream_trajectory"]
 
 _STEP = 0.12  # relative interval change taken as a tempo change
 _TREND = 4  # intervals used for the tempo trend
@@ -435,7 +433,7 @@ class Performer:
         origin = math.floor(lo + 1e-9)
         keep = (u_all >= origin - 1e-9) & (u_all <= math.ceil(hi - 1e-9) + 1e-9)
         u, q = u_all[keep], q[keep]
-        kp = _keypose_beats(keyposes, plan, plan.source_columns())
+        kp = keypose_beats(keyposes, plan, plan.source_columns())
         self._period: int | None = None
         kp_h, hi_h = kp, hi
         if self.loop:
@@ -448,7 +446,7 @@ class Performer:
             passes = 2 + math.ceil((self.lookahead_beats + 8) / period)
             u, q, kp_h = _looped(u, q, kp, lo, period, passes)
             self._period, hi_h = period, lo + passes * period
-        w = _sample_weights(u, kp_h, int(levels), positive_scalar("window", window), sparse)
+        w = sample_weights(u, kp_h, int(levels), positive_scalar("window", window), sparse)
         rest = plan.held[plan.scaled_columns] if robot is not None else np.mean(q, axis=0)
         # The live tempo is not known yet: the reference reaches each keypose
         # as the source tempo allows (faster beats degrade as they come).
@@ -608,7 +606,7 @@ class Performer:
             shift = max(0, math.floor((u0 - lo - p) / p)) * p
             times = times[shift:]
         h0, h1 = u0 - shift, u1 - shift
-        bounds = _boundaries(h0, h1, self._blend, self._per_beat)
+        bounds = segment_boundaries(h0, h1, self._blend, self._per_beat)
         layers, origin, ref, ref_origin = self._window(h0, h1)
         vel, acc, kernel_margin = self._vel, self._acc, margin
         if complete:
@@ -1309,7 +1307,7 @@ def _looped(
     x = np.clip(r - lo, 0.0, 1.0)
     a = _alpha_many(x)[0][:, None]
     join = np.where(
-        (x < 1.0)[:, None], (1.0 - a) * _interp_rows(r + period, u, q) + a * q[body], q[body]
+        (x < 1.0)[:, None], (1.0 - a) * interp_rows(r + period, u, q) + a * q[body], q[body]
     )
     kps = [kp[kp < lo + period - 1e-9]]
     later = kp[(kp >= lo + 1.0) & (kp < lo + period - 1e-9)]
@@ -1318,31 +1316,36 @@ def _looped(
         qs.append(join)
         kps.append(later + k * period)
     us.append(np.array([lo + passes * period]))
-    qs.append(_interp_rows(np.array([lo + period]), u, q))
+    qs.append(interp_rows(np.array([lo + period]), u, q))
     return np.concatenate(us), np.concatenate(qs), np.concatenate(kps)
 
 
 # ------------------------------------------------------------------- CLI and demo
 
 
-def _stream_to_trajectory(performer: Performer, beat_times: FloatArray) -> JointTrajectory:
+def stream_trajectory(performer: Performer, beat_times: Any) -> JointTrajectory:
+    """The commands of :meth:`Performer.stream` over ``beat_times`` [s] as a
+    :class:`JointTrajectory` over :attr:`Performer.joint_names`."""
     rows = list(performer.stream(beat_times))
     times = np.array([t for t, _ in rows])
     q = np.stack([p for _, p in rows])
     return JointTrajectory(q, performer.joint_names, times=times)
 
 
-def _report(performer: Performer, beat_times: FloatArray, traj: JointTrajectory) -> dict[str, Any]:
+def performance_report(
+    performer: Performer, beat_times: FloatArray, traj: JointTrajectory
+) -> dict[str, Any]:
     """Summary of a performance: beat prediction errors, re-plans, and the
     limits measured on a grid 8x denser than the commands."""
     lim = performer.limits
+    cols = np.array([performer.joint_names.index(n) for n in lim.names], dtype=int)
     t = traj.times
     dense = np.linspace(t[0], t[-1], (t.size - 1) * 8 + 1)
     pos, vel = [], []
     for x in dense:
         q, v = performer.state(x)
-        pos.append(q[performer._cols])
-        vel.append(v[performer._cols])
+        pos.append(q[cols])
+        vel.append(v[cols])
     q_d, v_d = np.array(pos), np.array(vel)
     errors = [e["error"] for e in performer.log if e["kind"] == "beat" and e["error"] is not None]
     replans = [e for e in performer.log if e["kind"] == "replan"]
@@ -1368,130 +1371,3 @@ def _report(performer: Performer, beat_times: FloatArray, traj: JointTrajectory)
             "end": float(60.0 / np.diff(beat_times[-3:]).mean()),
         },
     }
-
-
-def _write_json(path: Any, data: dict[str, Any]) -> None:
-    def plain(v: Any) -> Any:
-        if isinstance(v, dict):
-            return {k: plain(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [plain(x) for x in v]
-        if isinstance(v, np.generic):
-            return v.item()
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        return v
-
-    atomic_write_text(path, json.dumps(plain(data), indent=2) + "\n")
-
-
-def perform_cli(
-    motion_path: str,
-    skeleton: str | None,
-    fps: float | None,
-    robot_name: str,
-    audio: str | None,
-    beats_file: str | None,
-    source_bpm: float | None,
-    source_beats: str | None,
-    output: str,
-    report: str | None,
-    render: str | None,
-    loop: bool = False,
-) -> dict[str, Any]:
-    """``retempo perform``: perform MOTION on ROBOT to the beats of ``audio``
-    (tracked) or ``beats_file``; write the commanded trajectory (and a JSON
-    report, and a video). ``loop`` repeats the take to fill a longer song
-    (:class:`Performer` ``loop``). Returns the report."""
-    from . import beats as beats_mod
-    from .cli import _source_beats, _source_trajectory
-    from .robots import load_robot
-
-    if (audio is None) == (beats_file is None):
-        raise RetempoError("give exactly one of --audio and --beats")
-    # The beats first: a bad audio file fails before any other work.
-    if audio is not None:
-        heard = beats_mod.from_audio(audio)
-    else:
-        heard = beats_mod.from_file(beats_file)  # type: ignore[arg-type]
-    robot = load_robot(robot_name)
-    traj, mocap = _source_trajectory(motion_path, skeleton, fps, robot)
-    source = _source_beats(traj, mocap, source_bpm, source_beats)
-    performer = Performer(traj, source, robot=robot, loop=loop)
-    out = _stream_to_trajectory(performer, heard.times)
-    out.save(output)
-    data = _report(performer, heard.times, out)
-    data["log"] = performer.log
-    if report:
-        _write_json(report, data)
-    if render:
-        from .render import AUDIO_SUFFIXES
-        from .render import render as render_video
-
-        # The song plays in the video (trajectory time is song time); .gif/.png are silent.
-        song = audio if Path(render).suffix.lower() in AUDIO_SUFFIXES else None
-        render_video(out, robot, render, audio=song)
-    return data
-
-
-def _click_track(path: Path, beat_times: FloatArray, sr: int = 22050) -> None:
-    """A drum-like signal: kick on every beat, hi-hat between, a little noise."""
-    import soundfile
-
-    n = int((beat_times[-1] + 1.0) * sr)
-    y = np.random.default_rng(0).normal(0.0, 0.01, n)
-    k = np.arange(int(0.15 * sr)) / sr
-    kick = np.sin(2 * np.pi * (60 + 90 * np.exp(-k * 30)) * k) * np.exp(-k * 25)
-    hat = np.random.default_rng(1).normal(0.0, 1.0, int(0.04 * sr)) * np.exp(
-        -np.arange(int(0.04 * sr)) / sr * 120
-    )
-    for i, t in enumerate(beat_times):
-        s = int(t * sr)
-        y[s : s + kick.size] += 0.8 * kick[: max(0, min(kick.size, n - s))]
-        if i + 1 < beat_times.size:
-            m = int(0.5 * (t + beat_times[i + 1]) * sr)
-            y[m : m + hat.size] += 0.2 * hat[: max(0, min(hat.size, n - m))]
-    y /= max(1.0, float(np.max(np.abs(y))))
-    tmp = path.with_name(path.name + ".tmp.wav")
-    soundfile.write(str(tmp), y.astype(np.float32), sr)
-    os.replace(tmp, path)
-
-
-def demo_perform(out_dir: str | os.PathLike[str]) -> dict[str, Any]:
-    """``retempo demo --perform``: synthesise a drum track accelerating from
-    100 to 130 BPM, track its beats, perform the synthetic dance on ``hrp2``,
-    write ``perform.wav``, ``perform.npz`` and ``perform.json`` into
-    ``out_dir`` and print a summary. Returns the report."""
-    from .beats import from_audio
-    from .examples import robot_dance
-    from .robots import load_robot
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    robot = load_robot("hrp2")
-    traj, dance = robot_dance(robot)
-    # Tempo rises linearly 100 -> 130 BPM over the beats the dance needs (+ count-in).
-    n = dance.beats.n_beats + 2
-    bpm = np.linspace(100.0, 130.0, n - 1)
-    truth = np.concatenate([[0.5], 0.5 + np.cumsum(60.0 / bpm)])
-    wav = out / "perform.wav"
-    _click_track(wav, truth)
-    tracked = from_audio(wav)
-    performer = Performer(traj, dance.beats, robot=robot)
-    result = _stream_to_trajectory(performer, tracked.times)
-    result.save(out / "perform.npz")
-    data = _report(performer, tracked.times, result)
-    hits = np.min(np.abs(tracked.times[:, None] - truth[None, :]), axis=0) <= 0.03
-    data["tracked_beats_within_30ms"] = float(np.mean(hits))
-    data["log"] = performer.log
-    _write_json(out / "perform.json", data)
-    hit = 100 * data["tracked_beats_within_30ms"]
-    bpm0, bpm1 = data["tempo_bpm"]["start"], data["tempo_bpm"]["end"]
-    print(
-        f"perform demo: {tracked.n_beats} beats tracked ({hit:.0f} % within 30 ms), "
-        f"tempo {bpm0:.0f} -> {bpm1:.0f} BPM, {data['replans']} re-plans, "
-        f"max velocity / limit {data['max_velocity_ratio']:.3f}, "
-        f"position violation {data['max_position_violation_rad']:.2g} rad; "
-        f"wrote {wav}, {out / 'perform.npz'}, {out / 'perform.json'}"
-    )
-    return data
