@@ -163,7 +163,7 @@ def test_stabilizer_finds_the_ankles_and_holds_still(hrp2):
     data = mujoco.MjData(model)
     data.qpos[hrp2.qpos_indices(model)] = hrp2.rest_pose
     mujoco.mj_kinematics(model, data)
-    setup = sim._Setup(mujoco, model, hrp2, hrp2.joint_names)
+    setup = sim.Scene(mujoco, model, hrp2, hrp2.joint_names)
     setup.find_feet(data)
     stab = sim._Stabilizer(setup, data)
     assert stab.active

@@ -243,7 +243,7 @@ def beat_offsets(
 
 
 def _shift_grid(grid: Any, k: int, i: int) -> Any:
-    from .beats import BeatGrid
+    from ._beatgrid import BeatGrid
 
     t = np.asarray(grid.times, dtype=float)
     if k > 0:

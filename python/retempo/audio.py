@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from ._beatgrid import BeatGrid
 from ._validate import FloatArray, finite_scalar, positive_scalar
-from .beats import BeatGrid
 from .errors import RetempoError
 
 __all__ = ["from_audio", "load_audio", "tempo_curve"]

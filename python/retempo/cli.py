@@ -44,22 +44,21 @@ TRAJECTORY_SUFFIXES = (".npz", ".csv")
 
 REPORT_SUFFIXES = (".json",)
 MOTION_SUFFIXES = (".amc", ".bvh")
-ROBOT_FILE_SUFFIXES = (".urdf", ".xml", ".mjcf")
 
 DEFAULT_POLICY: str = _inspect.signature(_scale).parameters["policy"].default
 """The limit policy of :func:`retempo.scale`, also the default of ``--policy``."""
 
 
 def _plot_suffixes() -> tuple[str, ...]:
-    from .plot import _FORMATS
+    from .plot import FORMATS
 
-    return tuple(_FORMATS)
+    return tuple(FORMATS)
 
 
 def _render_suffixes() -> tuple[str, ...]:
-    from .render import _SUFFIXES
+    from .render import VIDEO_SUFFIXES
 
-    return tuple(_SUFFIXES)
+    return tuple(VIDEO_SUFFIXES)
 
 
 # -- messages in the command line's spelling -------------------------------------------
@@ -228,19 +227,17 @@ class _RobotName(click.ParamType):
 
     def convert(self, value: Any, param: Any, ctx: Any) -> str:
         from . import plugins
-        from .robots import _looks_like_path
+        from .robots import looks_like_path
 
         name = os.fspath(value)
         if name == "" and self.allow_empty:
             return name
-        if _looks_like_path(name):
+        if looks_like_path(name):
             path = Path(name)
-            if path.suffix.lower() not in ROBOT_FILE_SUFFIXES:
-                self.fail(
-                    f"{name}: unknown robot file type (use {', '.join(ROBOT_FILE_SUFFIXES)})",
-                    param,
-                    ctx,
-                )
+            # The file types are those the installed loader plugins handle.
+            loaders = sorted(plugins.get("robot_loaders"))
+            if path.suffix.lower() not in loaders:
+                self.fail(f"{name}: unknown robot file type (use {', '.join(loaders)})", param, ctx)
             if not path.is_file():
                 self.fail(f"{name}: robot file not found", param, ctx)
             return name
@@ -293,9 +290,9 @@ def _check_outputs(**paths: str | None) -> None:
             raise RetempoError(f"--{seen[key]} and --{flag} both write {p}")
         seen[key] = flag
     if given.get("plot"):
-        from .plot import _figure_class
+        from .plot import figure_class
 
-        _figure_class()  # matplotlib is installed
+        figure_class()  # matplotlib is installed
     render_path = given.get("render")
     if render_path:
         import importlib.util

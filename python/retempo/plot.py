@@ -40,11 +40,11 @@ GROUP_COLORS = ("#009e73", "#d4a800", "#56b4e9", "#e69f00", "#cc79a7", "#d55e00"
 ALL_TAKES_COLOR = "#0030c0"
 # Fig. 8: original red, ours blue, baselines green and on.
 TRAJECTORY_COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b")
-_FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
+FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
 _COMPONENT_STYLES = ("-", "--", ":", "-.")
 
 
-def _figure_class() -> Any:
+def figure_class() -> Any:
     try:
         from matplotlib.figure import Figure
     except ImportError as exc:
@@ -56,7 +56,7 @@ def _figure_class() -> Any:
 
 def _new_axes(n: int, ax: Any, width: float, height: float, name: str = "ax") -> list[Axes]:
     """``n`` stacked axes sharing x, or the caller's ``ax`` (one Axes or ``n``)."""
-    figure_cls = _figure_class()
+    figure_cls = figure_class()
     if ax is None:
         fig = figure_cls(figsize=(width, height * n), layout="constrained")
         return list(np.atleast_1d(fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]))
@@ -69,7 +69,7 @@ def _new_axes(n: int, ax: Any, width: float, height: float, name: str = "ax") ->
 def _root_figure(ax: Axes) -> Figure:
     fig: Any = ax.figure
     # Axes of a SubFigure: the root Figure is the one that saves.
-    while not isinstance(fig, _figure_class()):
+    while not isinstance(fig, figure_class()):
         fig = fig.figure
     return fig  # type: ignore[no-any-return]
 
@@ -78,10 +78,10 @@ def save(fig: Figure, path: str | Path, *, dpi: float = 150) -> None:
     """Save ``fig`` atomically (temp file + rename); the format comes from the
     suffix of ``path``: ``.png``, ``.pdf`` or ``.svg``."""
     p = Path(path)
-    fmt = _FORMATS.get(p.suffix.lower())
+    fmt = FORMATS.get(p.suffix.lower())
     if fmt is None:
         raise RetempoError(
-            f"path: {str(p)!r} must end in one of {', '.join(_FORMATS)} (the image format)"
+            f"path: {str(p)!r} must end in one of {', '.join(FORMATS)} (the image format)"
         )
     if not p.parent.is_dir():
         raise RetempoError(f"path: directory {str(p.parent)!r} of {str(p)!r} does not exist")
@@ -194,7 +194,7 @@ def fig3(
         The :class:`matplotlib.figure.Figure`. Angles are in [rad] (a log-space
         component is half a rotation angle times an axis component, also [rad]).
     """
-    _figure_class()  # fail before the work when matplotlib is missing
+    figure_class()  # fail before the work when matplotlib is missing
     counts = list(layers) if isinstance(layers, (Sequence, np.ndarray)) else [layers]
     if not counts:
         raise RetempoError("layers: need at least one layer count")
@@ -306,7 +306,7 @@ def fig4(
         The :class:`matplotlib.figure.Figure`; the keypose lines have
         ``gid="keypose"``, the x axis is in beats, the variance is unitless.
     """
-    _figure_class()  # fail before the work when matplotlib is missing
+    figure_class()  # fail before the work when matplotlib is missing
     aligned, u = analysis.reconstruct_takes(takes, levels, samples_per_beat, return_beats=True)
     if aligned.shape[0] < 2:
         raise RetempoError("takes: a variance needs at least 2 takes")
@@ -510,7 +510,7 @@ def fig8(
     Returns:
         The :class:`matplotlib.figure.Figure`.
     """
-    _figure_class()  # fail before the work when matplotlib is missing
+    figure_class()  # fail before the work when matplotlib is missing
     if isinstance(trajectories, (str, bytes)) or not isinstance(trajectories, Sequence):
         raise RetempoError("trajectories: expected a list of trajectories")
     if len(trajectories) == 0:

@@ -37,7 +37,14 @@ if TYPE_CHECKING:
     from .sim import SimulationResult
     from .trajectory import JointTrajectory
 
-__all__ = ["AUDIO_SUFFIXES", "CONTACT_SHEET_GRID", "gl_backend", "render", "render_frames"]
+__all__ = [
+    "AUDIO_SUFFIXES",
+    "CONTACT_SHEET_GRID",
+    "VIDEO_SUFFIXES",
+    "gl_backend",
+    "render",
+    "render_frames",
+]
 
 CONTACT_SHEET_GRID = (4, 3)
 """(columns, rows) of the ``.png`` contact sheet."""
@@ -54,7 +61,7 @@ MAX_SHADOW_SIZE = 2048
 MAX_SAMPLES = 2
 """Cap on the model's multisampling (``visual/quality/offsamples``)."""
 
-_SUFFIXES = (".mp4", ".gif", ".png")
+VIDEO_SUFFIXES = (".mp4", ".gif", ".png")
 
 HEADLIGHT = (0.35, 0.5)
 """(ambient, diffuse) of the headlight for models that keep MuJoCo's default."""
@@ -123,12 +130,12 @@ class _Playback:
     ) -> None:
         import mujoco
 
-        from .sim import _place_on_floor, _Setup
+        from .sim import Scene, place_on_floor
 
         self.mujoco = mujoco
         self.model = robot.model()
         self.data = mujoco.MjData(self.model)
-        self.setup = _Setup(mujoco, self.model, robot, trajectory.joint_names)
+        self.setup = Scene(mujoco, self.model, robot, trajectory.joint_names)
         self.times = np.asarray(trajectory.times, dtype=np.float64)
         full = np.tile(np.asarray(robot.rest_pose, dtype=np.float64), (self.times.shape[0], 1))
         idx = np.array([trajectory.joint_names.index(j) for j in self.setup.tracked])
@@ -143,7 +150,7 @@ class _Playback:
                     f" {robot.name!r} has nq = {self.model.nq}"
                 )
             self.sim_times = np.asarray(simulation.times, dtype=np.float64)
-        self._place = _place_on_floor
+        self._place = place_on_floor
         self.pose_at(float(self.times[0]))
         self.setup.find_feet(self.data)
 
@@ -157,10 +164,10 @@ class _Playback:
             data.qpos[:] = self.simulation.qpos[i]
             mujoco.mj_forward(model, data)
             return
-        from .sim import _interp
+        from ._interp import interp_row
 
         data.qpos[:] = model.qpos0
-        data.qpos[self.setup.qadr] = _interp(self.times, self.q, t)
+        data.qpos[self.setup.qadr] = interp_row(self.times, self.q, t)
         self._place(self.setup, data)
         mujoco.mj_forward(model, data)
 
@@ -175,7 +182,7 @@ def _camera(play: _Playback, times: np.ndarray, width: int, height: int) -> tupl
     """A free camera that keeps the whole robot in view over ``times``, and the
     horizontal offset [m] from the base to the look-at point."""
     mujoco, model, data, setup = play.mujoco, play.model, play.data, play.setup
-    from .sim import _geom_corners
+    from .sim import geom_corners
 
     geoms = np.flatnonzero(setup.robot_geom)
     lo = np.full(3, np.inf)
@@ -188,7 +195,7 @@ def _camera(play: _Playback, times: np.ndarray, width: int, height: int) -> tupl
         if base0 is None:
             base0 = base
         for g in geoms:
-            pts = _geom_corners(mujoco, model, data, int(g)) - (base - base0) * [1, 1, 0]
+            pts = geom_corners(mujoco, model, data, int(g)) - (base - base0) * [1, 1, 0]
             lo = np.minimum(lo, pts.min(axis=0))
             hi = np.maximum(hi, pts.max(axis=0))
     if base0 is None or not np.isfinite(lo).all():
@@ -225,10 +232,10 @@ def render_frames(
     The camera tracks the base horizontally at a fixed distance that keeps the
     robot (over the whole trajectory) in view, from the front-right side.
     """
-    from .robots import _import_mujoco
+    from ._optional import import_mujoco
 
     _ensure_headless()
-    mujoco = _import_mujoco()
+    mujoco = import_mujoco()
     play = _Playback(trajectory, robot, simulation)
     model, data = play.model, play.data
     g = model.vis.global_
@@ -434,8 +441,8 @@ def render(
         raise RetempoError(f"robot: expected a Robot, got {type(robot).__name__}")
     out = Path(path)
     suffix = out.suffix.lower()
-    if suffix not in _SUFFIXES:
-        raise RetempoError(f"{out}: can render to {', '.join(_SUFFIXES)}, not {suffix!r}")
+    if suffix not in VIDEO_SUFFIXES:
+        raise RetempoError(f"{out}: can render to {', '.join(VIDEO_SUFFIXES)}, not {suffix!r}")
     fps = positive_scalar("fps", fps)
     for name, v in (("width", width), ("height", height)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 16 <= v <= 8192:

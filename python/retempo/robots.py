@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._optional import import_mujoco
 from ._validate import FloatArray, as_float_array, positive_scalar
 from .errors import RetempoError
 from .hookspecs import hookimpl
@@ -56,16 +57,6 @@ DEFAULT_VELOCITY_LIMIT = math.pi
 
 class RobotWarning(UserWarning):
     """A robot model was loaded with a substitution (default limit, primitive geometry, ...)."""
-
-
-def _import_mujoco() -> Any:
-    try:
-        import mujoco
-    except ImportError:  # pragma: no cover - depends on the environment
-        raise RetempoError(
-            "MuJoCo is not installed: pip install 'retempo[sim]' (or 'mujoco>=3.1')"
-        ) from None
-    return mujoco
 
 
 class Robot:
@@ -248,7 +239,7 @@ class Robot:
             RetempoError: if the robot has no model, the model does not compile,
                 or it lacks a joint of ``joint_names`` or a body of ``segments``.
         """
-        mujoco = _import_mujoco()
+        mujoco = import_mujoco()
         with self._lock:
             if self._model is None:
                 self._model = self._build(mujoco)
@@ -282,7 +273,7 @@ class Robot:
 
     def qpos_indices(self, model: Any = None) -> np.ndarray:
         """``qpos`` addresses of ``joint_names`` in the MuJoCo model."""
-        mujoco = _import_mujoco()
+        mujoco = import_mujoco()
         model = self.model() if model is None else model
         ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.joint_names]
         return np.array([model.jnt_qposadr[i] for i in ids], dtype=np.intp)
@@ -340,7 +331,7 @@ def guess_segments(model: Any, joint_names: Sequence[str]) -> dict[str, tuple[st
     the first over 2 cm away. ``torso`` runs from the root body to the first
     neck/head joint's body when there is one.
     """
-    mujoco = _import_mujoco()
+    mujoco = import_mujoco()
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
 
@@ -425,7 +416,7 @@ _SYSTEM_DIRS = ("/proc", "/sys", "/dev")
 _URI = re.compile(r"[A-Za-z][A-Za-z0-9+.-]+:")
 
 
-class _UnsafePath(Exception):
+class UnsafePath(Exception):
     """A robot file names a file it may not read (the reason is the message)."""
 
 
@@ -433,43 +424,43 @@ def _within(path: str, root: str) -> bool:
     return path == root or path.startswith(root.rstrip(os.sep) + os.sep)
 
 
-def _confined_file(reference: str, base: str | Path, root: str | Path) -> Path | None:
+def confined_file(reference: str, base: str | Path, root: str | Path) -> Path | None:
     """The regular file that ``reference`` (relative to ``base``) names, if it stays in ``root``.
 
-    ``None`` if there is no such file. Raises :class:`_UnsafePath` if the reference
+    ``None`` if there is no such file. Raises :class:`UnsafePath` if the reference
     leaves ``root`` (absolute path, ``..``), resolves through a symbolic link to a file
     outside it, lies under /proc, /sys or /dev, or is not a regular file (FIFO, device,
     socket, directory). Nothing is opened: only ``stat`` is called.
     """
     if "\x00" in reference:
-        raise _UnsafePath("the path contains a NUL byte")
+        raise UnsafePath("the path contains a NUL byte")
     root = os.path.realpath(root)
     candidate = os.path.normpath(os.path.join(os.path.realpath(base), reference))
     if not _within(candidate, root):
-        raise _UnsafePath(f"it resolves to {candidate}, outside {root}")
+        raise UnsafePath(f"it resolves to {candidate}, outside {root}")
     real = os.path.realpath(candidate)
     for system in _SYSTEM_DIRS:
         if _within(candidate, system) or _within(real, system):
-            raise _UnsafePath(f"it resolves to {real}, under {system}")
+            raise UnsafePath(f"it resolves to {real}, under {system}")
     if not _within(real, root):
-        raise _UnsafePath(f"{candidate} is a symbolic link to {real}, outside {root}")
+        raise UnsafePath(f"{candidate} is a symbolic link to {real}, outside {root}")
     try:
         info = os.stat(real)
     except OSError:
         return None
     if not stat.S_ISREG(info.st_mode):
-        raise _UnsafePath(f"{real} is not a regular file")
+        raise UnsafePath(f"{real} is not a regular file")
     return Path(real)
 
 
-def _read_confined(path: Path) -> bytes:
-    """Bytes of a file :func:`_confined_file` returned, refusing a symbolic link or
+def read_confined(path: Path) -> bytes:
+    """Bytes of a file :func:`confined_file` returned, refusing a symbolic link or
     special file swapped in since (no link is followed, no FIFO waited on)."""
     flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
     fd = os.open(path, flags | getattr(os, "O_CLOEXEC", 0))
     with os.fdopen(fd, "rb") as f:
         if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
-            raise _UnsafePath(f"{path} is not a regular file")
+            raise UnsafePath(f"{path} is not a regular file")
         return f.read()
 
 
@@ -501,8 +492,8 @@ def _xml_elements(path: Path, data: bytes) -> list[tuple[str, dict[str, str], in
 def _check_mjcf_files(path: Path, model_dir: Path, root: Path, depth: int = 0) -> None:
     """Refuse MJCF files (``path`` and its includes) that name files outside ``root``."""
     try:
-        elements = _xml_elements(path, _read_confined(Path(os.path.realpath(path))))
-    except (OSError, _UnsafePath) as exc:
+        elements = _xml_elements(path, read_confined(Path(os.path.realpath(path))))
+    except (OSError, UnsafePath) as exc:
         raise RetempoError(
             f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})"
         ) from None
@@ -514,9 +505,9 @@ def _check_mjcf_files(path: Path, model_dir: Path, root: Path, depth: int = 0) -
             if key in attrs:
                 try:
                     if _URI.match(attrs[key]):
-                        raise _UnsafePath("resource URIs are not allowed")
-                    _confined_file(attrs[key], model_dir, root)
-                except _UnsafePath as exc:
+                        raise UnsafePath("resource URIs are not allowed")
+                    confined_file(attrs[key], model_dir, root)
+                except UnsafePath as exc:
                     raise RetempoError(
                         f"{path}:{line}: <compiler> {key}={attrs[key]!r} refused: {exc}"
                     ) from None
@@ -531,9 +522,9 @@ def _check_mjcf_files(path: Path, model_dir: Path, root: Path, depth: int = 0) -
             base = model_dir / (sub or dirs["assetdir"]) if tag != "include" else model_dir
             try:
                 if _URI.match(value):
-                    raise _UnsafePath("resource URIs are not allowed")
-                found = _confined_file(value, base, root)
-            except _UnsafePath as exc:
+                    raise UnsafePath("resource URIs are not allowed")
+                found = confined_file(value, base, root)
+            except UnsafePath as exc:
                 raise RetempoError(
                     f"{path}:{line}: <{tag}> {key}={value!r} refused: {exc}"
                 ) from None
@@ -543,7 +534,7 @@ def _check_mjcf_files(path: Path, model_dir: Path, root: Path, depth: int = 0) -
                 _check_mjcf_files(found, model_dir, root, depth + 1)
 
 
-def _mujoco_message(exc: Exception) -> tuple[str, int | None]:
+def mujoco_message(exc: Exception) -> tuple[str, int | None]:
     """MuJoCo's error without its ``Error:`` prefix, and the line it names."""
     text = str(exc).strip()
     found = re.search(r"\bline (\d+)", text)
@@ -562,7 +553,7 @@ def _compile_mjcf(mujoco: Any, path: Path) -> Any:
     try:
         return mujoco.MjModel.from_xml_path(os.fspath(path))
     except Exception as exc:
-        message, line = _mujoco_message(exc)
+        message, line = mujoco_message(exc)
         at = f"{path}:{line}" if line else f"{path}"
         raise RetempoError(f"{at}: MuJoCo cannot load this MJCF: {message}") from None
 
@@ -608,7 +599,7 @@ def load_mjcf(
     attribute is raised before MuJoCo opens anything. MuJoCo's own errors are raised as
     :class:`RetempoError` starting with ``file:line:``.
     """
-    mujoco = _import_mujoco()
+    mujoco = import_mujoco()
     path = Path(path)
     model = _compile_mjcf(mujoco, path)
     hinge_slide = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
@@ -681,7 +672,7 @@ def robots() -> list[str]:
     return sorted(plugins.get("robots"))
 
 
-def _looks_like_path(value: str | os.PathLike[str]) -> bool:
+def looks_like_path(value: str | os.PathLike[str]) -> bool:
     if isinstance(value, os.PathLike):
         return True
     return value.lower().endswith((".urdf", ".xml", ".mjcf")) or os.sep in value
@@ -712,7 +703,7 @@ def load_robot(name_or_path: str | os.PathLike[str] | Robot, **options: Any) -> 
         raise RetempoError(
             f"load_robot: expected a robot name or a path, got {type(name_or_path).__name__}"
         )
-    if _looks_like_path(name_or_path):
+    if looks_like_path(name_or_path):
         path = Path(name_or_path)
         suffix = path.suffix.lower()
         if not path.exists():

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ._interp import interp_row
 from ._validate import FloatArray, finite_scalar
 from .errors import RetempoError
 
@@ -189,7 +190,7 @@ def support_margin(point: Any, contacts: Any) -> float:
     return dist if inside else -dist
 
 
-def _geom_corners(mujoco: Any, model: Any, data: Any, g: int) -> FloatArray:
+def geom_corners(mujoco: Any, model: Any, data: Any, g: int) -> FloatArray:
     """World points bounding geom ``g``: mesh vertices, or bounding-box corners
     (exact for boxes)."""
     mesh = int(model.geom_dataid[g])
@@ -205,7 +206,7 @@ def _geom_corners(mujoco: Any, model: Any, data: Any, g: int) -> FloatArray:
 # -- model introspection --------------------------------------------------------------
 
 
-class _Setup:
+class Scene:
     """Joint/actuator/geom bookkeeping for one robot model."""
 
     def __init__(self, mujoco: Any, model: Any, robot: Robot, traj_names: tuple[str, ...]):
@@ -340,7 +341,7 @@ class _Setup:
                 if not self._collides_with_floor(int(g)):
                     continue
                 b = int(model.geom_bodyid[g])
-                z = float(_geom_corners(mujoco, model, data, int(g))[:, 2].min())
+                z = float(geom_corners(mujoco, model, data, int(g))[:, 2].min())
                 lows[b] = min(lows.get(b, math.inf), z)
             if lows:
                 lowest = min(lows.values())
@@ -373,11 +374,11 @@ class _Setup:
         if feet.size == 0:
             return math.nan
         return min(
-            float(_geom_corners(self.mujoco, self.model, data, int(g))[:, 2].min()) for g in feet
+            float(geom_corners(self.mujoco, self.model, data, int(g))[:, 2].min()) for g in feet
         )
 
 
-def _place_on_floor(setup: _Setup, data: Any) -> None:
+def place_on_floor(setup: Scene, data: Any) -> None:
     """Shift the free base vertically so the lowest foot point touches the floor."""
     mujoco, model = setup.mujoco, setup.model
     mujoco.mj_kinematics(model, data)
@@ -404,7 +405,7 @@ def _inertia_diagonal(mujoco: Any, model: Any, data: Any) -> FloatArray:
 
 
 class _Servo:
-    def __init__(self, setup: _Setup, data: Any) -> None:
+    def __init__(self, setup: Scene, data: Any) -> None:
         self.s = setup
         if setup.soft_rows.size:
             m = setup.model
@@ -467,7 +468,7 @@ class _Stabilizer:
     Without a free base or two such ankles the stabiliser does nothing.
     """
 
-    def __init__(self, setup: _Setup, data: Any) -> None:
+    def __init__(self, setup: Scene, data: Any) -> None:
         self.s = setup
         model = setup.model
         row_of_jid = {int(j): i for i, j in enumerate(setup.jids)}
@@ -531,17 +532,6 @@ class _Stabilizer:
         return out
 
 
-def _interp(times: FloatArray, values: FloatArray, t: float) -> FloatArray:
-    """Linear interpolation of (frames, joints) ``values`` at ``t``, held at the ends."""
-    if times.shape[0] == 1 or t <= times[0]:
-        return values[0].copy()
-    if t >= times[-1]:
-        return values[-1].copy()
-    i = int(np.searchsorted(times, t, side="right")) - 1
-    u = (t - times[i]) / (times[i + 1] - times[i])
-    return (1.0 - u) * values[i] + u * values[i + 1]
-
-
 def simulate(
     trajectory: JointTrajectory,
     robot: Robot,
@@ -586,7 +576,8 @@ def simulate(
         RetempoError: if the robot has no model, none of the trajectory's joints
             belongs to the robot, or the physics diverges.
     """
-    from .robots import Robot, _import_mujoco
+    from ._optional import import_mujoco
+    from .robots import Robot
     from .trajectory import JointTrajectory
 
     if not isinstance(trajectory, JointTrajectory):
@@ -598,9 +589,9 @@ def simulate(
     settle = finite_scalar("settle", settle)
     if settle < 0:
         raise RetempoError(f"settle: must be >= 0 [s], got {settle}")
-    mujoco = _import_mujoco()
+    mujoco = import_mujoco()
     model = robot.model()
-    setup = _Setup(mujoco, model, robot, trajectory.joint_names)
+    setup = Scene(mujoco, model, robot, trajectory.joint_names)
     data = mujoco.MjData(model)
 
     times = np.asarray(trajectory.times, dtype=np.float64)
@@ -618,7 +609,7 @@ def simulate(
     data.qpos[setup.qadr] = full_q[0]
     mujoco.mj_kinematics(model, data)
     setup.find_feet(data)
-    _place_on_floor(setup, data)
+    place_on_floor(setup, data)
     base_pose = (
         data.qpos[setup.free_qadr : setup.free_qadr + 7].copy() if setup.free_qadr >= 0 else None
     )
@@ -694,7 +685,7 @@ def simulate(
 
     def measure(k: int, t: float) -> bool:
         """Record tick ``k`` (trajectory time ``t``); return whether the robot is down."""
-        q_ref = _interp(times, full_q, t)
+        q_ref = interp_row(times, full_q, t)
         errors[k] = data.qpos[track_qadr] - q_ref[setup.tracked_robot_idx]
         tick_com[k] = data.subtree_com[setup.robot_root]
         tick_h[k] = float(data.xpos[setup.root_body, 2]) - floor_z
@@ -738,10 +729,10 @@ def simulate(
     for k in range(n_ticks):
         substeps = steps_until(k + 1) - steps_until(k)
         t_next = t0 + steps_until(k + 1) * dt
-        q_cmd = _interp(times, full_q, t_next)
+        q_cmd = interp_row(times, full_q, t_next)
         if stab is not None:
             q_cmd += stab.offsets(data, q_cmd.shape[0])
-        servo.command(data, q_cmd, _interp(times, full_qd, t_next))
+        servo.command(data, q_cmd, interp_row(times, full_qd, t_next))
         seen: set[tuple[str, str]] = set()
         touched = False
         for _ in range(substeps):
@@ -793,7 +784,7 @@ def _check_finite(data: Any, robot: Robot, when: str) -> None:
         raise RetempoError(f"robot {robot.name!r}: the simulation diverged {when}")
 
 
-def _zmp(mujoco: Any, model: Any, data: Any, setup: _Setup) -> tuple[FloatArray, float]:
+def _zmp(mujoco: Any, model: Any, data: Any, setup: Scene) -> tuple[FloatArray, float]:
     """Centre of pressure of the foot-floor contact forces on the floor plane and
     its signed distance to the support polygon."""
     n = data.ncon

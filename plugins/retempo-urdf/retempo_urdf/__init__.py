@@ -53,12 +53,12 @@ from retempo.limits import JointLimits
 from retempo.robots import (
     Robot,
     RobotWarning,
-    _confined_file,
-    _mujoco_message,
-    _read_confined,
-    _UnsafePath,
+    UnsafePath,
+    confined_file,
     guess_segments,
     guess_upper_body,
+    mujoco_message,
+    read_confined,
 )
 
 __all__ = ["UrdfJoint", "UrdfModel", "build_mujoco_model", "load_urdf", "parse_urdf"]
@@ -585,31 +585,31 @@ class _MeshFinder:
         return roots
 
     def find(self, filename: str) -> Path | None:
-        """The mesh file, or ``None`` if it is missing; :class:`_UnsafePath` if the
+        """The mesh file, or ``None`` if it is missing; :class:`UnsafePath` if the
         name points outside the allowed folders or at something not a regular file."""
         if filename.startswith("package://"):
             pkg, _, rel = filename[len("package://") :].partition("/")
             if not _PACKAGE.fullmatch(pkg) or pkg in (".", ".."):
-                raise _UnsafePath(f"{pkg!r} is not a package name")
+                raise UnsafePath(f"{pkg!r} is not a package name")
             if not rel.strip("/"):
-                raise _UnsafePath("it names no file inside the package")
+                raise UnsafePath("it names no file inside the package")
             inside = os.path.normpath(rel)
             if os.path.isabs(inside) or inside == ".." or inside.startswith(".." + os.sep):
-                raise _UnsafePath(f"{rel!r} leaves the package folder")
+                raise UnsafePath(f"{rel!r} leaves the package folder")
             for root in self.package_roots(pkg):
-                found = _confined_file(rel, root, root)
+                found = confined_file(rel, root, root)
                 if found is not None:
                     return found
             return None
         scheme = _SCHEME.match(filename)
         if scheme is not None:
             if scheme.group(1).lower() == "file":
-                raise _UnsafePath(
+                raise UnsafePath(
                     "file:// URIs are not allowed; name the mesh relative to the robot file"
                     " or with package://"
                 )
             return None  # other URI schemes (model://, http://, ...) are not resolved
-        return _confined_file(filename, self.urdf_dir, self.root)
+        return confined_file(filename, self.urdf_dir, self.root)
 
 
 def _convert_mesh(path: Path, scale: Any) -> bytes | None:
@@ -635,7 +635,7 @@ def _convert_cached(
         return None
     # Read here, through a file object without a resolver: trimesh opens no other file
     # (textures, buffers) the mesh names.
-    data = _read_confined(Path(name))
+    data = read_confined(Path(name))
     try:
         mesh = trimesh.load(
             io.BytesIO(data), file_type=Path(name).suffix.lower().lstrip("."), force="mesh"
@@ -811,10 +811,10 @@ def _prepare(model: UrdfModel, meshes: _MeshFinder) -> _Prepared:
                 if found is not None:
                     direct = found.suffix.lower() in MUJOCO_MESH_FORMATS
                     try:
-                        data = _read_confined(found) if direct else _convert_mesh(found, scale)
+                        data = read_confined(found) if direct else _convert_mesh(found, scale)
                     except OSError:
                         data = None
-            except _UnsafePath as exc:
+            except UnsafePath as exc:
                 raise src.error(mesh, f"{where} refused: {exc}") from None
             if found is not None and data is not None:
                 ext = found.suffix.lower() if direct else ".stl"
@@ -917,7 +917,7 @@ def _mujoco_error(urdf: UrdfModel, prep: _Prepared, exc: Exception, parsing: boo
     those are mapped through ``prep.xml_lines``. While compiling it quotes the ``info``
     that :func:`_annotate` set (the user's line), else only the element's name.
     """
-    message, line = _mujoco_message(exc)
+    message, line = mujoco_message(exc)
     for key, original in prep.asset_names.items():
         # MuJoCo names the mesh after the asset: the file name without its extension.
         message = message.replace(key, original).replace(key.rsplit(".", 1)[0], original)
