@@ -106,3 +106,29 @@ def test_looped_take_dances_to_the_end_of_the_song(shared):
     assert longest_hold(t[dancing], v[dancing], lim.velocity) <= 2 * 60.0 / 128.0
     moving = t[np.abs(v).max(axis=1) > 1e-3]
     assert moving[-1] >= heard[-1]
+
+
+def test_a_plan_with_eased_timing_is_played_only_where_verified(shared):
+    """05_17 on HRP-4C under a +-20 % ramp: a beat far from its prediction
+    gets a plan whose timing is eased, which once started after the moment
+    the transition into it began, so the robot played the plan where the
+    kernel had not checked it (8.5 mrad beyond CHEST_Y's limit). Then, paused
+    after the last beat, it never said that the beats had stopped."""
+    cmu = shared / "data" / "cmu"
+    motion = retempo.load_motion(cmu / "05_17.amc", cmu / "05.asf", fps=120)
+    robot = retempo.load_robot(shared / "robots" / "hrp4c" / "HRP4Cmain.urdf")
+    traj, grid = retempo.retarget(motion, robot), retempo.beats.from_motion(motion)
+    t = np.asarray(grid.times, dtype=float)
+    heard = np.concatenate(
+        [[t[0]], t[0] + np.cumsum(np.diff(t) / np.linspace(0.8, 1.2, t.size - 1))]
+    )
+    p = Performer(traj, grid, robot=robot)
+    rows = list(p.stream(heard))
+    tt = np.arange(heard[0], rows[-1][0], 1.0 / (16 * p.rate))
+    q, v = _dense(p, tt)
+    lim = p.limits
+    assert np.all(q <= lim.upper + 1e-9) and np.all(q >= lim.lower - 1e-9)
+    assert (np.abs(v) / lim.velocity).max() <= 1 + 1e-6
+    stops = [e["reason"] for e in p.log if e["kind"] == "stop"]
+    assert stops in (["motion ended"], ["beats stopped"]), stops
+    assert rows[-1][0] < heard[-1] + 10 * float(np.mean(np.diff(heard)))

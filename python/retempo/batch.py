@@ -515,7 +515,8 @@ def perform_stats(trajectory: Any, source: Any, robot: Any, speed: float) -> dic
     (``source.scaled(speed)``), then the same under a +-:data:`RAMP` tempo
     ramp. Per run, on a grid 16x denser than its control rate from the
     first beat on: the largest position violation and ``|v| / v_max``; the
-    RMS joint velocity while dancing (count-in to last beat) over the offline
+    RMS joint velocity while dancing (from the end of the count-in to the end
+    of the performance) over the offline
     :func:`retempo.scale` result's at the same beats; the longest pose held
     (every joint under 1 % of its limit) in beats, beside the offline
     result's. The columns hold the worse of the two runs, and the stop
@@ -556,7 +557,9 @@ def perform_stats(trajectory: Any, source: Any, robot: Any, speed: float) -> dic
         to = offline.trajectory.times
         ocols = [offline.joint_names.index(n) for n in lim.names]
         vo = offline.evaluate(to, 1)[:, ocols]
-        dancing = (t >= heard[min(p.count_in, heard.size - 1)]) & (t <= heard[-1])
+        # From the first beat danced to the end of the performance (it goes
+        # on past the last heard beat while the motion lasts).
+        dancing = (t >= heard[min(p.count_in, heard.size - 1)]) & (t <= min(p.rest_time, t_end))
         rms = float(np.sqrt(np.mean(v[dancing] ** 2))) if dancing.any() else 0.0
         rms_offline = float(np.sqrt(np.mean(vo**2)))
         if rms_offline > 0:

@@ -575,6 +575,7 @@ class Performer:
         complete: bool = False,
         lam: float = 1.0,
         old_times: FloatArray | None = None,
+        now: float | None = None,
     ) -> tuple[_PlanPiece, FloatArray, bool] | None:
         """The kernel's plan for motion beat ``b`` at ``margin``: ``(piece,
         predicted beat times, feasible)``, or None when the kernel fails or
@@ -584,7 +585,9 @@ class Performer:
         ``_POS_MARGIN`` of the range) and an infeasible plan is finished
         (every segment searched). With ``lam < 1`` the target times are
         ``old_times + lam (heard and predicted - old_times)`` (and later
-        ones follow the heard tempo from there)."""
+        ones follow the heard tempo from there). With ``now`` [s] the plan
+        starts early enough to cover it: a transition at ``now`` evaluates
+        the plan only where the kernel has verified it."""
         lo, hi = self._u_range
         u0 = max(lo, float(b) - 0.5)
         u1 = min(hi, float(b + self.lookahead_beats + 1))
@@ -598,6 +601,11 @@ class Performer:
             eased[k:] += eased[k - 1] - times[k - 1]
             pred = eased[times.size - pred.size :]
             times = eased
+        if now is not None and times.size > 1:
+            # Eased beats may put b - 1/2 after now (a quarter beat spare
+            # for the warp's curvature between beats).
+            u_now = float(np.interp(now, times, np.arange(times.size, dtype=float)))
+            u0 = max(lo, min(u0, u_now - 0.25))
         full = times
         shift = 0
         if self._period is not None:
@@ -804,7 +812,7 @@ class Performer:
             degraded: list[dict[str, Any]] = []
             if raw is None or raw_lam != lam:
                 raw = None
-                made = self._make_plan(b, margin, lam=lam, old_times=old_times)
+                made = self._make_plan(b, margin, lam=lam, old_times=old_times, now=now)
                 if made is None:
                     continue
                 new, pred, feasible = made
@@ -812,7 +820,7 @@ class Performer:
                     # Degrade instead of freezing: the complete search with the
                     # position margin relaxed, then (if that is infeasible too)
                     # the joints it could not fix drawn toward a centre pose.
-                    made = self._make_plan(b, margin, True, lam=lam, old_times=old_times)
+                    made = self._make_plan(b, margin, True, lam=lam, old_times=old_times, now=now)
                     if made is None:
                         continue
                     new, pred, feasible = made
@@ -898,6 +906,9 @@ class Performer:
         """The shortest transition length [s] from ``old`` to ``new`` at
         ``now`` that keeps the limits, or None. With ``agree``, plans that are
         the same motion switch without a check."""
+        if getattr(new, "start", -math.inf) > now + 1e-9:
+            # The plan is verified from its start on only.
+            return None
         t_end = min(old.end, new.end)
         spans = [d for d in (min(s * interval, t_end - now) for s in span_list) if d > 1e-3]
         if not spans:
@@ -1043,7 +1054,11 @@ class Performer:
             # the posture and re-enter the dance from rest at the next beat.
             self._install(halt, _Hold(decel.at(halt, 0)))
             self._paused = True
-            self._stop_at = None
+            # Held until the next beat; if none comes, the beats stopped.
+            interval = float(self._intervals(1)[0])
+            self._stop_at = max(halt, self._heard[-1] + _MISS * interval)
+            self._stop_d = interval
+            self._stop_reason = "beats stopped"
             self.log.append(
                 {
                     "kind": "pause",
