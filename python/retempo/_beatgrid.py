@@ -13,7 +13,14 @@ from typing import Any
 import numpy as np
 
 from . import _core
-from ._validate import FloatArray, as_float_array, check_finite, finite_scalar, positive_scalar
+from ._validate import (
+    FloatArray,
+    as_float_array,
+    check_finite,
+    check_increasing,
+    finite_scalar,
+    positive_scalar,
+)
 from .errors import RetempoError
 
 __all__ = ["BeatGrid"]
@@ -24,13 +31,7 @@ def _validated_times(times: Any, name: str = "times") -> FloatArray:
     if t.shape[0] < 2:
         raise RetempoError(f"{name}: a beat grid needs at least 2 beats, got {t.shape[0]}")
     check_finite(name, t)
-    bad = np.flatnonzero(np.diff(t) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
-        raise RetempoError(
-            f"{name}[{i}] = {float(t[i])!r} is not after {name}[{i - 1}] = {float(t[i - 1])!r}; "
-            f"beat times must be strictly increasing"
-        )
+    check_increasing(name, t, "beat times must be strictly increasing")
     return t
 
 

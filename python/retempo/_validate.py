@@ -38,6 +38,18 @@ def check_finite(name: str, arr: FloatArray) -> None:
         raise RetempoError(f"{name}[{where}] is not finite ({arr[tuple(idx)]})")
 
 
+def check_increasing(name: str, t: FloatArray, what: str = "") -> None:
+    """A :class:`RetempoError` naming the first element of the finite 1-D
+    ``t`` not after the one before (``what`` is added to the message)."""
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise RetempoError(
+            f"{name}[{i}] = {float(t[i])!r} is not after {name}[{i - 1}] = {float(t[i - 1])!r}"
+            + (f"; {what}" if what else "")
+        )
+
+
 def int_at_least(name: str, value: Any, low: int) -> int:
     """``value`` as an int, which must be an integer (not a bool) >= ``low``."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:

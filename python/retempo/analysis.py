@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ._interp import interp_rows
-from ._validate import FloatArray, as_float_array, check_finite, int_at_least
+from ._validate import FloatArray, as_float_array, check_finite, check_increasing, int_at_least
 from .errors import RetempoError
 
 __all__ = [
@@ -42,12 +42,7 @@ def _frame_times(name: str, times: Any, frames: int) -> FloatArray:
     if t.shape[0] != frames:
         raise RetempoError(f"{name}: has {t.shape[0]} times but the motion has {frames} frames")
     check_finite(name, t)
-    bad = np.flatnonzero(np.diff(t) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
-        raise RetempoError(
-            f"{name}[{i}] = {float(t[i])!r} is not after {name}[{i - 1}] = {float(t[i - 1])!r}"
-        )
+    check_increasing(name, t)
     return t
 
 
