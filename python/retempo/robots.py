@@ -404,7 +404,8 @@ def guess_segments(model: Any, joint_names: Sequence[str]) -> dict[str, tuple[st
             root = int(model.body_parentid[root])
         if nb > 0 and root != nb:
             segs["torso"] = (bname(root), bname(nb))
-    return segs
+    # A segment runs between named bodies (an unnamed one cannot be looked up).
+    return {k: (a, b) for k, (a, b) in segs.items() if a and b}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -424,13 +425,16 @@ def _within(path: str, root: str) -> bool:
     return path == root or path.startswith(root.rstrip(os.sep) + os.sep)
 
 
-def confined_file(reference: str, base: str | Path, root: str | Path) -> Path | None:
+def confined_file(
+    reference: str, base: str | Path, root: str | Path, *, directory: bool = False
+) -> Path | None:
     """The regular file that ``reference`` (relative to ``base``) names, if it stays in ``root``.
 
     ``None`` if there is no such file. Raises :class:`UnsafePath` if the reference
     leaves ``root`` (absolute path, ``..``), resolves through a symbolic link to a file
     outside it, lies under /proc, /sys or /dev, or is not a regular file (FIFO, device,
-    socket, directory). Nothing is opened: only ``stat`` is called.
+    socket, directory). With ``directory`` it must be a directory instead (an MJCF
+    ``meshdir``, say). Nothing is opened: only ``stat`` is called.
     """
     if "\x00" in reference:
         raise UnsafePath("the path contains a NUL byte")
@@ -448,7 +452,10 @@ def confined_file(reference: str, base: str | Path, root: str | Path) -> Path | 
         info = os.stat(real)
     except OSError:
         return None
-    if not stat.S_ISREG(info.st_mode):
+    if directory:
+        if not stat.S_ISDIR(info.st_mode):
+            raise UnsafePath(f"{real} is not a directory")
+    elif not stat.S_ISREG(info.st_mode):
         raise UnsafePath(f"{real} is not a regular file")
     return Path(real)
 
@@ -506,7 +513,7 @@ def _check_mjcf_files(path: Path, model_dir: Path, root: Path, depth: int = 0) -
                 try:
                     if _URI.match(attrs[key]):
                         raise UnsafePath("resource URIs are not allowed")
-                    confined_file(attrs[key], model_dir, root)
+                    confined_file(attrs[key], model_dir, root, directory=True)
                 except UnsafePath as exc:
                     raise RetempoError(
                         f"{path}:{line}: <compiler> {key}={attrs[key]!r} refused: {exc}"
@@ -554,8 +561,48 @@ def _compile_mjcf(mujoco: Any, path: Path) -> Any:
         return mujoco.MjModel.from_xml_path(os.fspath(path))
     except Exception as exc:
         message, line = mujoco_message(exc)
+        if line is None:
+            line = _line_naming(path, message)
         at = f"{path}:{line}" if line else f"{path}"
         raise RetempoError(f"{at}: MuJoCo cannot load this MJCF: {message}") from None
+
+
+def _element_line(path: Path, *wanted: tuple[str, str | None, str | None]) -> int:
+    """The line of the first element of ``path`` matching one of ``wanted``
+    ``(tag, attribute, value)`` in turn (``None`` matches any), else that of
+    the root element: where a value read from the model came from."""
+    try:
+        elements = _xml_elements(path, path.read_bytes())
+    except (OSError, RetempoError):
+        return 1
+    for tag, key, value in wanted:
+        for t, attrs, line in elements:
+            if t == tag and (key is None or (key in attrs and value in (None, attrs[key]))):
+                return line
+    return elements[0][2] if elements else 1
+
+
+def _line_naming(path: Path, message: str) -> int | None:
+    """The line of the first element of ``path`` with an attribute value that
+    ``message`` quotes (MuJoCo names no line when, say, a mesh file is
+    missing), else None."""
+    quoted = re.findall(r"'([^']+)'", message)
+    if not quoted:
+        return None
+    try:
+        elements = _xml_elements(path, path.read_bytes())
+    except (OSError, RetempoError):
+        return None
+    for token in quoted:
+        name = os.path.basename(token.strip())
+        for _tag, attrs, line in elements:
+            for key, v in attrs.items():
+                # MuJoCo prefixes the asset folder and writes backslashes as slashes.
+                tail = "/" + v.replace("\\", "/")
+                named = v == token or (key.startswith("file") and token.endswith(tail))
+                if named or (name and os.path.basename(v.strip()) == name):
+                    return line
+    return None
 
 
 def _numeric(mujoco: Any, model: Any, name: str) -> float | None:
@@ -615,7 +662,8 @@ def load_mjcf(
             continue
         jname = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
         if not jname:
-            raise RetempoError(f"{path}: joint #{j} has no name; retempo needs named joints")
+            line = _element_line(path, ("joint", "name", ""), ("joint", None, None))
+            raise RetempoError(f"{path}:{line}: joint #{j} has no name; retempo needs named joints")
         joints.append(jname)
         qadr.append(int(model.jnt_qposadr[j]))
         if model.jnt_limited[j]:
@@ -645,13 +693,33 @@ def load_mjcf(
             joints, lower, upper, vel, accel if len(accel) == len(joints) else None
         )
     except RetempoError as exc:
-        raise RetempoError(f"{path}: {exc}") from None
+        # The limits come from the joints' ranges and the custom numerics.
+        named = re.findall(r"'([^']+)'", str(exc))
+        hints = [
+            ("numeric", "name", f"{k}_limit:{n}")
+            for n in named
+            for k in ("velocity", "acceleration")
+        ]
+        line = _element_line(path, *hints, *[("joint", "name", n) for n in named])
+        raise RetempoError(f"{path}:{line}: {exc}") from None
+    from_file = control_rate is None
     if control_rate is None:
         control_rate = _numeric(mujoco, model, "control_rate") or 1.0 / float(model.opt.timestep)
+    if from_file and not (math.isfinite(control_rate) and control_rate > 0):
+        line = _element_line(
+            path, ("numeric", "name", "control_rate"), ("option", "timestep", None)
+        )
+        raise RetempoError(
+            f"{path}:{line}: control rate {control_rate!r} Hz (from <numeric name='control_rate'>"
+            " or 1 / <option timestep>) must be > 0 and finite"
+        )
     if rest_pose is None:
         kid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_KEY, "home")
         if kid >= 0:
             rest_pose = np.clip(model.key_qpos[kid][qadr], limits.lower, limits.upper)
+            if not np.all(np.isfinite(rest_pose)):
+                line = _element_line(path, ("key", "name", "home"))
+                raise RetempoError(f"{path}:{line}: keyframe 'home' has a non-finite qpos")
     return Robot(
         name or path.stem,
         joints,
