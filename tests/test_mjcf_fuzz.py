@@ -114,3 +114,18 @@ def test_damaged_mjcf_fails_with_file_and_line(mutations):
         text = mutate(text, kind, i, value)
     with tempfile.TemporaryDirectory() as d:
         _check(_folder(d, text))
+
+
+def test_mujoco_warnings_are_warnings_not_a_log_file(tmp_path, monkeypatch):
+    """MuJoCo writes its warnings to MUJOCO_LOG.TXT in the current folder
+    unless told otherwise: loading a robot must not litter the user's folder."""
+    monkeypatch.chdir(tmp_path)
+    text = FUZZ_MJCF.replace('range="-2.0 0"', 'range="-2.0 0" damping="nan"')
+    with tempfile.TemporaryDirectory() as d:
+        path = _folder(d, text)
+        with pytest.warns(RobotWarning, match=r"fuzz\.xml: MuJoCo: XML contains a 'NaN'"):
+            try:
+                load_robot(path)
+            except RetempoError:
+                pass
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()

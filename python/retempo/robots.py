@@ -11,6 +11,7 @@ other names with ``from retempo.robots import ...``.
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import math
 import os
@@ -19,7 +20,7 @@ import stat
 import threading
 import warnings
 import xml.parsers.expat
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
@@ -552,13 +553,35 @@ def mujoco_message(exc: Exception) -> tuple[str, int | None]:
     return (f"{first} ({where})" if where else first), (int(found.group(1)) if found else None)
 
 
+_MJ_WARNINGS = threading.Lock()
+
+
+@contextlib.contextmanager
+def mujoco_warnings(source: str | Path) -> Iterator[None]:
+    """MuJoCo's warnings while compiling a model from ``source`` become one
+    :class:`RobotWarning` each (naming ``source``), instead of lines in a
+    ``MUJOCO_LOG.TXT`` that MuJoCo would write into the current folder."""
+    mujoco = import_mujoco()
+    caught: list[str] = []
+    with _MJ_WARNINGS:
+        old = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(lambda message: caught.append(str(message).strip()))
+        try:
+            yield
+        finally:
+            mujoco.set_mju_user_warning(old)
+    for message in dict.fromkeys(caught):
+        warnings.warn(f"{source}: MuJoCo: {message}", RobotWarning, stacklevel=3)
+
+
 def _compile_mjcf(mujoco: Any, path: Path) -> Any:
     if not path.is_file():
         raise RetempoError(f"{path}: MJCF file not found")
     model_dir = path.resolve().parent
     _check_mjcf_files(path, model_dir, model_dir)
     try:
-        return mujoco.MjModel.from_xml_path(os.fspath(path))
+        with mujoco_warnings(path):
+            return mujoco.MjModel.from_xml_path(os.fspath(path))
     except Exception as exc:
         message, line = mujoco_message(exc)
         if line is None:

@@ -58,6 +58,7 @@ from retempo.robots import (
     guess_segments,
     guess_upper_body,
     mujoco_message,
+    mujoco_warnings,
     read_confined,
 )
 
@@ -1227,16 +1228,17 @@ def load_urdf(
                 f"{urdf.path}: rest_pose has shape {rest.shape}, expected ({len(names)},)"
             )
     stats: dict[str, Any] = {}
-    model = build_mujoco_model(
-        urdf,
-        package_dirs=package_dirs,
-        package_path=package_path,
-        floating_base=floating_base,
-        floor=floor,
-        armature=armature,
-        home=dict(zip(names, (float(v) for v in rest), strict=True)),
-        stats=stats,
-    )
+    with mujoco_warnings(urdf.path):
+        model = build_mujoco_model(
+            urdf,
+            package_dirs=package_dirs,
+            package_path=package_path,
+            floating_base=floating_base,
+            floor=floor,
+            armature=armature,
+            home=dict(zip(names, (float(v) for v in rest), strict=True)),
+            stats=stats,
+        )
     info: dict[str, Any] = {
         "source": str(urdf.path),
         "urdf_name": urdf.name,
