@@ -31,6 +31,7 @@ __all__ = [
     "reachable",
     "rest_to_rest",
     "sample_weights",
+    "clear_keyposes",
     "segment_boundaries",
 ]
 
@@ -193,6 +194,29 @@ def segment_boundaries(lo: float, hi: float, blend: float, per_beat: int) -> Flo
         out += [a + k * step for k in range(1, n)]
         out.append(c)
     return np.array(out)
+
+
+def clear_keyposes(bounds: FloatArray, kp: FloatArray, blend: float) -> FloatArray:
+    """Segment boundaries moved so that no keypose lies in a blend: a blend
+    spans ``blend / 2`` either side of its boundary and mixes two segments'
+    weights, so a keypose inside it moves when either neighbour is
+    attenuated. Each interior boundary near a keypose goes to the nearest
+    place clear of every keypose (by ``blend / 2`` and 1/32 beat) that keeps
+    its segments at least ``blend`` long; where there is none it stays."""
+    out = np.array(bounds, dtype=float)
+    if kp.size == 0 or out.size < 3:
+        return out
+    clear = 0.5 * blend + 1.0 / 32.0
+    for i in range(1, out.size - 1):
+        near = np.abs(kp - out[i]) < clear
+        if not near.any():
+            continue
+        lo, hi = out[i - 1] + blend, out[i + 1] - blend
+        options = [x for k in kp for x in (k - clear, k + clear) if lo <= x <= hi]
+        options = [x for x in options if np.all(np.abs(kp - x) >= clear - 1e-12)]
+        if options:
+            out[i] = min(options, key=lambda x: abs(x - out[i]))
+    return out
 
 
 def sample_weights(u: FloatArray, kp: FloatArray, levels: int, window: float, sparse: float):

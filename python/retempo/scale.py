@@ -56,6 +56,7 @@ from ._decomposition import (
     EASE_ACCEL,
     EASE_SPEED,
     REACH_SAFETY,
+    clear_keyposes,
     keypose_beats,
     keypose_hierarchy,
     rest_to_rest,
@@ -556,7 +557,7 @@ def scale(
         ),
     )
     layers = [np.ascontiguousarray(layer.coefficients) for layer in hier.layers]
-    bounds = segment_boundaries(lo, hi, blend, int(segments_per_beat))
+    bounds = clear_keyposes(segment_boundaries(lo, hi, blend, int(segments_per_beat)), kp, blend)
     opts = {"oversample": oversample, "margin": float(margin), "blend": blend}
     sweeps = 0
     target = plan.target
