@@ -24,6 +24,7 @@ if TYPE_CHECKING:
 __all__ = [
     "EASE_ACCEL",
     "EASE_SPEED",
+    "MOVE_LIMIT",
     "REACH_SAFETY",
     "keypose_beats",
     "keypose_hierarchy",
@@ -147,10 +148,43 @@ def keypose_hierarchy(
     )
     # The reference has knots every 1/8 beat: it carries pins 1/4 beat apart.
     ref_kp = (level >= 0) & (level <= 3)
-    ref_values = values[ref_kp]
-    if keypose_times is not None and ref_values.shape[0] > 1:
-        ref_values = reachable(ref_values, np.asarray(keypose_times)[ref_kp], lim)
-    return (hier, level, *_reference(hier, kp[ref_kp], ref_values, rest, lim))
+    kr, ref_values = kp[ref_kp], values[ref_kp]
+    if keypose_times is None or ref_values.shape[0] < 2:
+        return (hier, level, *_reference(hier, kr, ref_values, rest, lim))
+    times = np.asarray(keypose_times, dtype=float)[ref_kp]
+    # The fitted ease of a short move (a few reference knots) overshoots the
+    # ease's own peaks: measure each move and shorten those still too fast.
+    cap = None
+    for _ in range(6):
+        moved = reachable(ref_values, times, lim, cap)
+        ref = _reference(hier, kr, moved, rest, lim)
+        over = _move_excess(ref, kr, times, lim)
+        if not np.any(over > 1.0):
+            break
+        dist = np.abs(np.diff(moved, axis=0))
+        cap = np.where(over > 1.0, dist / np.maximum(over, 1.0), np.inf if cap is None else cap)
+    return (hier, level, *ref)
+
+
+def _move_excess(
+    ref: tuple[FloatArray, float, float], kp: FloatArray, times: FloatArray, lim: JointLimits
+) -> FloatArray:
+    """Per move between consecutive keyposes and joint, the reference's peak
+    speed (and acceleration) over :data:`MOVE_LIMIT` of the limit, at the
+    mean tempo of the move: above 1 where the move is too fast."""
+    from .bspline import UniformBSpline
+
+    coefs, origin, spacing = ref
+    curve = UniformBSpline(coefs, spacing, origin=origin)
+    x = np.linspace(0.0, 1.0, 65)
+    u = kp[:-1, None] + x[None, :] * np.diff(kp)[:, None]  # (moves, points)
+    rate = (np.diff(kp) / np.maximum(np.diff(times), 1e-12))[:, None]
+    v = np.abs(curve(u.reshape(-1), 1)).reshape(u.shape + (-1,)).max(axis=1) * rate
+    out = v / (MOVE_LIMIT * lim.velocity)
+    if lim.acceleration is not None:
+        a = np.abs(curve(u.reshape(-1), 2)).reshape(u.shape + (-1,)).max(axis=1) * rate**2
+        out = np.maximum(out, a / (MOVE_LIMIT * lim.acceleration))
+    return np.asarray(out, dtype=float)
 
 
 # What the reference's move between keyposes (:func:`_ease`, ramp 1/4) needs
@@ -158,16 +192,24 @@ def keypose_hierarchy(
 # acceleration of 8 D/T^2. The rest is headroom for the tempo changing
 # within the move and the spline's fit of it.
 EASE_SPEED, EASE_ACCEL, REACH_SAFETY = 4.0 / 3.0, 8.0, 0.85
+MOVE_LIMIT = 0.95
+"""Share of the limits a fitted reference move may use (the tempo changes
+within a move, which the mean tempo of the check does not see)."""
 
 
-def reachable(values: FloatArray, times: FloatArray, lim: JointLimits) -> FloatArray:
+def reachable(
+    values: FloatArray, times: FloatArray, lim: JointLimits, cap: FloatArray | None = None
+) -> FloatArray:
     """Keypose postures ``(n, joints)`` that the reference can join within
     the limits at the output ``times`` [s]: in order, each posture is moved
-    toward the one before it until the move fits."""
+    toward the one before it until the move fits (and is at most ``cap``
+    ``(n - 1, joints)`` [rad] long, where given)."""
     dt = np.maximum(np.diff(times), 0.0)[:, None]
     reach = REACH_SAFETY * lim.velocity * dt / EASE_SPEED
     if lim.acceleration is not None:
         reach = np.minimum(reach, REACH_SAFETY * lim.acceleration * dt**2 / EASE_ACCEL)
+    if cap is not None:
+        reach = np.minimum(reach, cap)
     out = values.copy()
     for i in range(1, out.shape[0]):
         out[i] = np.clip(out[i], out[i - 1] - reach[i - 1], out[i - 1] + reach[i - 1])

@@ -728,24 +728,28 @@ impl Projector {
             let (i, t) = grid.locate("vanish_at", k, v)?;
             raw.push((v, i, basis(t, 0), None, 0));
         }
-        // The pins this level carries or inherits, by parameter: their zero
-        // velocity targets the velocity row of the level's constraints.
-        let mut pins: Vec<(f64, usize)> = (0..n_pins)
-            .filter(|&k| s.pin_level(k) <= level)
-            .map(|k| (s.pin_at[k], k))
-            .collect();
+        // The pins by parameter: the zero velocity of one this level carries
+        // or inherits targets the velocity row of the level's constraints.
+        // One a finer layer carries gets no row here: that layer meets what
+        // the coarser ones leave of its velocity, and a coarse layer asked
+        // for the zero velocities of keyposes closer than it can carry can
+        // only meet them with wild coefficients.
+        let mut pins: Vec<(f64, usize)> = (0..n_pins).map(|k| (s.pin_at[k], k)).collect();
         pins.sort_by(|a, b| a.0.total_cmp(&b.0));
         for (k, &v) in s.zero_velocity_at.iter().enumerate() {
             let (i, t) = grid.locate("zero_velocity_at", k, v)?;
             let pin = pins
                 .binary_search_by(|p| p.0.total_cmp(&v))
                 .ok()
-                .map(|j| n_pins + pins[j].1);
+                .map(|j| pins[j].1);
+            if pin.is_some_and(|p| s.pin_level(p) > level) {
+                continue;
+            }
             raw.push((
                 v,
                 i,
                 basis(t, 1).map(|b| b / grid.spacing),
-                pin,
+                pin.map(|p| n_pins + p),
                 if pin.is_some() { 1 } else { 2 },
             ));
         }
