@@ -9,16 +9,14 @@ paths (which must stay inside the robot's folder).
 
 from __future__ import annotations
 
-import re
 import tempfile
-import warnings
 from pathlib import Path
 
 import pytest
 from hypothesis import given
-from test_urdf_fuzz import MUTATIONS, _tetra_stl, mutate
+from test_urdf_fuzz import MUTATIONS, _tetra_stl, check_load, mutate
 
-from retempo import RetempoError, Robot, load_robot
+from retempo import RetempoError, load_robot
 from retempo.robots import RobotWarning
 
 pytest.importorskip("mujoco")
@@ -61,25 +59,6 @@ FUZZ_MJCF = """<mujoco model="fuzz">
 """
 
 
-def _check(path: Path) -> str | None:
-    """Load ``path``: a Robot, or a RetempoError starting ``path:line:`` (returned)."""
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RobotWarning)
-            warnings.simplefilter("error", RuntimeWarning)
-            robot = load_robot(path)
-    except RetempoError as exc:
-        message = str(exc)
-        m = re.match(rf"{re.escape(str(path))}:(\d+):", message)
-        assert m, message
-        # The line is one of the user's file.
-        assert 1 <= int(m.group(1)) <= max(1, path.read_bytes().count(b"\n") + 1), message
-        return message
-    assert isinstance(robot, Robot)
-    assert robot.model().njnt >= len(robot.joint_names)
-    return None
-
-
 def _folder(d: str, text: str) -> Path:
     folder = Path(d) / "robot"
     (folder / "meshes").mkdir(parents=True)
@@ -93,7 +72,7 @@ def _folder(d: str, text: str) -> Path:
 def test_the_unmutated_mjcf_loads():
     with tempfile.TemporaryDirectory() as d:
         path = _folder(d, FUZZ_MJCF)
-        assert _check(path) is None
+        assert check_load(path) is None
         robot = load_robot(path)
         assert robot.joint_names == ("r_shoulder", "r_elbow")
         assert list(robot.limits.velocity) == [3.0, 4.0]
@@ -103,7 +82,7 @@ def test_a_mesh_outside_the_folder_is_refused_with_its_line():
     text = FUZZ_MJCF.replace('file="tetra.stl"', 'file="../../outside.stl"')
     with tempfile.TemporaryDirectory() as d:
         path = _folder(d, text)
-        message = _check(path)
+        message = check_load(path)
         assert message is not None and f"{path}:5:" in message
 
 
@@ -113,7 +92,7 @@ def test_damaged_mjcf_fails_with_file_and_line(mutations):
     for kind, i, value in mutations:
         text = mutate(text, kind, i, value)
     with tempfile.TemporaryDirectory() as d:
-        _check(_folder(d, text))
+        check_load(_folder(d, text))
 
 
 def test_mujoco_warnings_are_warnings_not_a_log_file(tmp_path, monkeypatch):

@@ -214,7 +214,8 @@ def _tetra_stl() -> bytes:
 
 
 def check_load(path: Path) -> str | None:
-    """Load ``path``: a Robot, or a RetempoError starting ``path:line:`` (returned).
+    """Load ``path``: a Robot, or a RetempoError starting ``path:line:`` with a
+    line of the file (returned).
     Any other exception, or a numpy RuntimeWarning, fails the test."""
     try:
         with warnings.catch_warnings():
@@ -223,7 +224,10 @@ def check_load(path: Path) -> str | None:
             robot = load_robot(path)
     except RetempoError as exc:
         message = str(exc)
-        assert re.match(rf"{re.escape(str(path))}:\d+:", message), message
+        m = re.match(rf"{re.escape(str(path))}:(\d+):", message)
+        assert m, message
+        # The line is one of the user's file.
+        assert 1 <= int(m.group(1)) <= path.read_bytes().count(b"\n") + 1, message
         return message
     assert isinstance(robot, Robot)
     assert robot.model().njnt >= len(robot.joint_names)
