@@ -34,19 +34,6 @@ def _take(root: str, name: str):
     return retempo.retarget(motion, robot), retempo.beats.from_motion(motion), robot
 
 
-def _dense(p: Performer, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Positions and velocities of the scaled joints of a finished
-    performance at the sorted times ``t``, from its pieces."""
-    idx = np.searchsorted(np.array(p._starts), t, side="right") - 1
-    q = np.empty((t.size, p._cols.size))
-    v = np.empty_like(q)
-    for i in np.unique(idx):
-        m = idx == i
-        g = p._pieces[i].upto(t[m], 2)
-        q[m], v[m] = g[0], g[1]
-    return q, v
-
-
 @pytest.mark.parametrize("ramp", [0.0, 0.2], ids=["own-beats", "ramp20"])
 @pytest.mark.parametrize("name", list(TAKES))
 def test_performer_dances_the_corpus(shared, name, ramp):
@@ -61,7 +48,7 @@ def test_performer_dances_the_corpus(shared, name, ramp):
     lim = p.limits
     # limits on a grid 16x denser than the control rate, over the whole performance
     t = np.arange(heard[0], t_end, 1.0 / (16 * p.rate))
-    q, v = _dense(p, t)
+    q, v = p.sample(t)
     assert np.all(q <= lim.upper + 1e-9) and np.all(q >= lim.lower - 1e-9)
     ratio = np.abs(v) / lim.velocity
     assert ratio.max() <= 1 + 1e-6, (
@@ -98,7 +85,7 @@ def test_looped_take_dances_to_the_end_of_the_song(shared):
     stops = [e for e in p.log if e["kind"] == "stop"]
     assert [e["reason"] for e in stops] == ["beats stopped"] and stops[0]["time"] >= heard[-1]
     t = np.arange(heard[0], rows[-1][0], 1.0 / (16 * p.rate))
-    q, v = _dense(p, t)
+    q, v = p.sample(t)
     lim = p.limits
     assert np.all(q <= lim.upper + 1e-9) and np.all(q >= lim.lower - 1e-9)
     assert (np.abs(v) / lim.velocity).max() <= 1 + 1e-6
@@ -125,7 +112,7 @@ def test_a_plan_with_eased_timing_is_played_only_where_verified(shared):
     p = Performer(traj, grid, robot=robot)
     rows = list(p.stream(heard))
     tt = np.arange(heard[0], rows[-1][0], 1.0 / (16 * p.rate))
-    q, v = _dense(p, tt)
+    q, v = p.sample(tt)
     lim = p.limits
     assert np.all(q <= lim.upper + 1e-9) and np.all(q >= lim.lower - 1e-9)
     assert (np.abs(v) / lim.velocity).max() <= 1 + 1e-6

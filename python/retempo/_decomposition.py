@@ -29,6 +29,7 @@ __all__ = [
     "keypose_beats",
     "keypose_hierarchy",
     "pin_levels",
+    "reach",
     "reachable",
     "rest_to_rest",
     "sample_weights",
@@ -197,6 +198,15 @@ MOVE_LIMIT = 0.95
 within a move, which the mean tempo of the check does not see)."""
 
 
+def reach(dt: Any, velocity: Any, acceleration: Any = None) -> Any:
+    """The largest distance [rad] the reference's C2 rest-to-rest move covers
+    in ``dt`` [s] within :data:`REACH_SAFETY` of the limits."""
+    out = REACH_SAFETY * velocity * dt / EASE_SPEED
+    if acceleration is not None:
+        out = np.minimum(out, REACH_SAFETY * acceleration * dt * dt / EASE_ACCEL)
+    return out
+
+
 def reachable(
     values: FloatArray, times: FloatArray, lim: JointLimits, cap: FloatArray | None = None
 ) -> FloatArray:
@@ -205,14 +215,12 @@ def reachable(
     toward the one before it until the move fits (and is at most ``cap``
     ``(n - 1, joints)`` [rad] long, where given)."""
     dt = np.maximum(np.diff(times), 0.0)[:, None]
-    reach = REACH_SAFETY * lim.velocity * dt / EASE_SPEED
-    if lim.acceleration is not None:
-        reach = np.minimum(reach, REACH_SAFETY * lim.acceleration * dt**2 / EASE_ACCEL)
+    far = reach(dt, lim.velocity, lim.acceleration)
     if cap is not None:
-        reach = np.minimum(reach, cap)
+        far = np.minimum(far, cap)
     out = values.copy()
     for i in range(1, out.shape[0]):
-        out[i] = np.clip(out[i], out[i - 1] - reach[i - 1], out[i - 1] + reach[i - 1])
+        out[i] = np.clip(out[i], out[i - 1] - far[i - 1], out[i - 1] + far[i - 1])
     return out
 
 

@@ -537,15 +537,12 @@ def perform_stats(trajectory: Any, source: Any, robot: Any, speed: float) -> dic
     stops = []
     p = Performer(trajectory, source, robot=robot)
     lim = p.limits
-    cols = np.array([p.joint_names.index(n) for n in lim.names], dtype=int)
     for heard in (target, ramped):
         t_end = float(list(p.stream(heard))[-1][0])
         stop = [e["reason"] for e in p.log if e["kind"] == "stop"]
         stops.append(stop[-1] if stop else "none")
         t = np.arange(float(heard[0]), t_end, 1.0 / (16.0 * p.rate))
-        states = [p.state(float(x)) for x in t]
-        q = np.array([s[0][cols] for s in states]).reshape(t.size, cols.size)
-        v = np.array([s[1][cols] for s in states]).reshape(t.size, cols.size)
+        q, v = p.sample(t)
         pos = np.maximum(q - lim.upper, lim.lower - q).max(initial=0.0)
         out["perform_max_position_violation_rad"] = max(
             out["perform_max_position_violation_rad"], float(max(pos, 0.0))

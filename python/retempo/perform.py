@@ -1246,6 +1246,23 @@ class Performer:
         a[self._cols] = piece.at(t, 2)
         return a
 
+    def sample(self, times: Any) -> tuple[FloatArray, FloatArray]:
+        """Positions [rad] and velocities [rad/s] of :attr:`scaled_joints`,
+        ``(len(times), joints)`` each, at the sorted ``times`` [s], from the
+        plan as it stands: one evaluation per plan piece, and unlike
+        :meth:`state` no effect on the performance clock (for measuring a
+        finished performance)."""
+        t = as_float_array("times", times, (1,))
+        check_finite("times", t)
+        idx = np.searchsorted(np.array(self._starts), t, side="right") - 1
+        q = np.empty((t.size, self._cols.size))
+        v = np.empty_like(q)
+        for i in np.unique(idx):
+            m = idx == i
+            g = self._pieces[i].upto(t[m], 2)
+            q[m], v[m] = g[0], g[1]
+        return q, v
+
     @property
     def rest_time(self) -> float:
         """Time [s] from which the output is constant (inf while dancing)."""
@@ -1353,15 +1370,8 @@ def performance_report(
     """Summary of a performance: beat prediction errors, re-plans, and the
     limits measured on a grid 8x denser than the commands."""
     lim = performer.limits
-    cols = np.array([performer.joint_names.index(n) for n in lim.names], dtype=int)
     t = traj.times
-    dense = np.linspace(t[0], t[-1], (t.size - 1) * 8 + 1)
-    pos, vel = [], []
-    for x in dense:
-        q, v = performer.state(x)
-        pos.append(q[cols])
-        vel.append(v[cols])
-    q_d, v_d = np.array(pos), np.array(vel)
+    q_d, v_d = performer.sample(np.linspace(t[0], t[-1], (t.size - 1) * 8 + 1))
     errors = [e["error"] for e in performer.log if e["kind"] == "beat" and e["error"] is not None]
     replans = [e for e in performer.log if e["kind"] == "replan"]
     return {

@@ -53,12 +53,10 @@ import numpy as np
 
 from . import _core
 from ._decomposition import (
-    EASE_ACCEL,
-    EASE_SPEED,
-    REACH_SAFETY,
     clear_keyposes,
     keypose_beats,
     keypose_hierarchy,
+    reach,
     rest_to_rest,
     sample_weights,
     segment_boundaries,
@@ -405,10 +403,8 @@ def _pair_reason(
     dt = float(result.keyposes[i] - result.keyposes[i - 1])
     v = float(lim.velocity[j])
     a = None if lim.acceleration is None else float(lim.acceleration[j])
-    reach = REACH_SAFETY * v * dt / EASE_SPEED
-    if a is not None:
-        reach = min(reach, REACH_SAFETY * a * dt * dt / EASE_ACCEL)
-    if d <= reach * (1 + 1e-9):
+    far = float(reach(dt, v, a))
+    if d <= far * (1 + 1e-9):
         return None
     where = (
         f"{name}: {d:.3g} rad from the keypose at beat {result.keypose_beats[i - 1]:.4g} "
@@ -420,7 +416,7 @@ def _pair_reason(
         return f"unreachable: {where}; any rest-to-rest move needs {need:.3g} s at {limits}"
     return (
         f"too far for a smooth move: {where}; a C2 rest-to-rest move within "
-        f"{limits} covers {reach:.3g} rad (a time-optimal one, with jumps in "
+        f"{limits} covers {far:.3g} rad (a time-optimal one, with jumps in "
         f"acceleration, needs {need:.3g} s)"
     )
 
