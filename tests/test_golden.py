@@ -71,7 +71,7 @@ def test_stretch_scale_is_unchanged():
         traj, d.beats, speed=2.0, limits=lim, rate=100, keyposes=d.keypose_beats, policy="stretch"
     )
     assert any(a["kind"] == "stretch" for a in r.report.adjustments)
-    assert _scaled(r) == "29f3c45bf0ec2802"
+    assert _scaled(r) == "b85cab7fdd694e66"
 
 
 def test_performer_stream_on_a_tempo_ramp_is_unchanged():

@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 
 import retempo
 from retempo import batch
-from retempo._decomposition import pin_levels, rest_to_rest
-from retempo.bspline import fit_hierarchy
+from retempo._decomposition import decompose, pin_levels, rest_to_rest
+from retempo.bspline import UniformBSpline, fit_hierarchy
 from retempo.examples import robot_dance
 
 
@@ -126,8 +126,63 @@ def test_close_keyposes_land_on_a_jittery_grid(speed):
         # Nothing needs attenuating at the dance's own tempo: every keypose is kept.
         assert stats["n_kept"] == beats_kp.size, result.report.keyposes_missed
     for m in result.report.keyposes_missed:
-        # Faster, the detail that carries a close keypose may have to give way.
-        assert "attenuated there" in m["reason"] or m["reason"].startswith("unreachable")
+        # Attenuating detail never moves a keypose: only a move the limits
+        # cannot make in the time between keyposes does.
+        assert m["reason"].startswith(("unreachable", "too far for a smooth move")) or (
+            "follows the keypose" in m["reason"] or "not held" in m["reason"]
+        ), m
+
+
+@given(st.integers(0, 2**32 - 1), st.integers(1, 6))
+def test_any_weights_keep_the_held_keyposes(seed, levels):
+    # At every pinned keypose the kernel's coarsest layer passes through the
+    # posture at rest and the finer ones vanish, value and slope; where the
+    # reference reaches the keypose too, any weights keep it. The layers
+    # still add up to the full motion.
+    rng = np.random.default_rng(seed)
+    joints = 3
+    u = np.linspace(0.0, 12.0, 1441)
+    y = np.stack([np.sin(rng.uniform(1, 4) * u + rng.uniform(0, 6)) for _ in range(joints)], 1)
+    y += 0.3 * np.sin(rng.uniform(6, 12) * u)[:, None]
+    kp = np.sort(
+        rng.choice(np.arange(0.5, 11.5, 0.125), size=int(rng.integers(1, 16)), replace=False)
+    )
+    lim = retempo.JointLimits(
+        [f"j{j}" for j in range(joints)],
+        [-3.0] * joints,
+        [3.0] * joints,
+        [rng.uniform(0.5, 4)] * joints,
+    )
+    times = kp * rng.uniform(0.2, 0.6)
+    dec = decompose(
+        u, y, kp, levels, 0.0, np.ones(u.size), np.zeros(joints), lim, keypose_times=times
+    )
+    pinned = dec.pin_levels >= 0
+    spacing = dec.layer_spacing
+    if len({c.shape[0] for c in dec.layers}) > 1:  # on their own grids: nothing to correct
+        assert levels == 1 or not pinned.any()
+        return
+    layers = [UniformBSpline(c, spacing) for c in dec.layers]
+    ref = UniformBSpline(dec.reference, dec.reference_spacing, origin=dec.reference_origin)
+    posture = np.stack([np.interp(kp, u, y[:, j]) for j in range(joints)], axis=1)
+    if dec.held.any():
+        assert np.abs(ref(kp) - posture)[dec.held].max() < 1e-8
+    # The full motion is unchanged.
+    grid = np.linspace(0.0, 12.0, 997)
+    full = sum(layer(grid) for layer in layers)
+    assert np.abs(full - dec.hierarchy(grid)).max() < 1e-8
+
+    def theta(w: np.ndarray, nu: int) -> np.ndarray:
+        # theta = (1 - w_0) r + w_0 f_0 + sum_k w_k f_k, as the kernel plays it
+        out = (1.0 - w[0]) * ref(kp, nu)
+        return out + sum(wk * layer(kp, nu) for wk, layer in zip(w, layers, strict=True))
+
+    w = rng.uniform(0.0, 1.0, len(layers))
+    w1 = np.r_[1.0, w[1:]]
+    for nu, want in ((0, posture), (1, np.zeros_like(posture))):
+        assert np.abs(theta(w1, nu) - want)[pinned].max() < 1e-8, nu
+        if dec.held.any():
+            assert np.abs(theta(w, nu) - want)[dec.held].max() < 1e-8, nu
 
 
 def test_rest_to_rest_time():

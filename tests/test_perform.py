@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 import retempo
 from retempo import _core
+from retempo.bspline import UniformBSpline
 from retempo.errors import RetempoError
 from retempo.examples import robot_dance
 from retempo.limits import JointLimits
@@ -561,10 +562,14 @@ def test_loop_fills_a_longer_song(hrp2, dance):
     # the looped hierarchy repeats itself where later passes re-use its second period
     lo, per = p._u_range[0], p._period
     u = np.linspace(lo + per - 0.5, lo + per + p.lookahead_beats + 3.0, 2001)
-    w = np.ones((len(p._layers), p._cols.size))
-    h1 = _core.evaluate_hierarchy(p._layers, p._origin, p._spacing, u, w, 0)
-    h2 = _core.evaluate_hierarchy(p._layers, p._origin, p._spacing, u + per, w, 0)
-    assert np.abs(h1 - h2).max() < 1e-3
+
+    def played(x: np.ndarray) -> np.ndarray:  # the kernel's layers, summed
+        return sum(
+            UniformBSpline(c, p._spacing / n, origin=p._origin)(x)
+            for c, n in zip(p._layers, p._per_interval, strict=True)
+        )
+
+    assert np.abs(played(u) - played(u + per)).max() < 1e-3
     with pytest.raises(RetempoError, match="loop"):
         Performer(traj, d.beats, robot=hrp2, loop="yes")
 

@@ -8,13 +8,13 @@ boundaries.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from ._interp import interp_rows
 from ._validate import FloatArray, as_float_array, check_finite
-from .bspline import Hierarchy, fit, fit_hierarchy
+from .bspline import Hierarchy, UniformBSpline, fit, fit_hierarchy
 from .errors import RetempoError
 from .limits import JointLimits
 
@@ -22,13 +22,15 @@ if TYPE_CHECKING:
     from ._plan import Plan
 
 __all__ = [
-    "EASE_ACCEL",
-    "EASE_SPEED",
     "MOVE_LIMIT",
     "REACH_SAFETY",
+    "Decomposition",
+    "decompose",
+    "keypose_layers",
     "keypose_beats",
     "keypose_hierarchy",
     "pin_levels",
+    "ramp",
     "reach",
     "reachable",
     "rest_to_rest",
@@ -91,6 +93,27 @@ def pin_levels(kp: FloatArray, levels: int, spacing: float = 1.0) -> np.ndarray:
     return level
 
 
+class Decomposition(NamedTuple):
+    """What :func:`decompose` gives the kernel: the hierarchy, the layer
+    carrying each keypose (-1: none), the kernel's layers (see
+    :func:`keypose_layers`) on the grid ``(origin, layer_spacing)`` and the
+    reference curve."""
+
+    hierarchy: Hierarchy
+    pin_levels: np.ndarray
+    layers: list[FloatArray]
+    layer_spacing: float
+    reference: FloatArray
+    reference_origin: float
+    reference_spacing: float
+    held: np.ndarray
+    """``(keyposes, joints)``: where the reference passes through the pinned
+    keypose at rest too, so that every weighting of the layers keeps it."""
+    reached: FloatArray
+    """``(keyposes, joints)``: the postures the reference passes at rest at
+    the keyposes it carries (NaN elsewhere)."""
+
+
 def keypose_hierarchy(
     u: FloatArray,
     q: FloatArray,
@@ -104,15 +127,36 @@ def keypose_hierarchy(
     keep_beyond: bool = False,
     keypose_times: FloatArray | None = None,
 ) -> tuple[Hierarchy, np.ndarray, FloatArray, float, float]:
+    """:func:`decompose` as ``(hierarchy, pin levels, reference coefficients,
+    origin, spacing)``."""
+    d = decompose(u, q, kp, levels, origin, weights, rest, lim, room, keep_beyond, keypose_times)
+    return d.hierarchy, d.pin_levels, d.reference, d.reference_origin, d.reference_spacing
+
+
+def decompose(
+    u: FloatArray,
+    q: FloatArray,
+    kp: FloatArray,
+    levels: int,
+    origin: float,
+    weights: FloatArray,
+    rest: FloatArray,
+    lim: JointLimits,
+    room: FloatArray | None = None,
+    keep_beyond: bool = False,
+    keypose_times: FloatArray | None = None,
+) -> Decomposition:
     """The keypose-aware decomposition (Sec. III-A) and the reference curve
     that the coarsest layer is attenuated toward, shared by :func:`scale` and
     :class:`retempo.Performer`.
 
-    The keypose postures are pinned in layer 0 (finer layers vanish there),
-    so attenuating detail never moves a keypose (Insight 2). Keyposes closer
-    than two beats are pinned in the coarsest layer that has room for them
-    (:func:`pin_levels`); attenuating that layer or a coarser one there
-    moves them. With ``room``
+    The keypose postures are pinned in layer 0 (finer layers vanish there).
+    Keyposes closer than two beats are pinned in the coarsest layer that has
+    room for them (:func:`pin_levels`). The kernel's layers are corrected so
+    that the coarsest passes through every pinned keypose at rest and the
+    finer ones vanish there (:func:`keypose_layers`), and the reference
+    passes through every pinned keypose it can reach, at rest: attenuating
+    detail, at any weights, never moves those keyposes (Insight 2). With ``room``
     [rad per joint] the pinned postures are kept twice that far inside the
     limits (with ``keep_beyond``, only those inside the range).
 
@@ -121,9 +165,6 @@ def keypose_hierarchy(
     and acceleration limits allow in the time between them
     (:func:`reachable`), so that attenuating a segment fully always meets
     the limits and no joint has to be attenuated as a whole.
-
-    Returns ``(hierarchy, pin levels, reference coefficients, origin,
-    spacing)``; a pin level is the layer carrying the keypose, -1 for none.
     """
     values = interp_rows(kp, u, q)
     if room is not None:
@@ -147,24 +188,156 @@ def keypose_hierarchy(
         pin_levels=level[pinned] if pinned.any() else None,
         residual=False,
     )
-    # The reference has knots every 1/8 beat: it carries pins 1/4 beat apart.
-    ref_kp = (level >= 0) & (level <= 3)
-    kr, ref_values = kp[ref_kp], values[ref_kp]
+    # Reference knots as dense as the finest layer's (1/8 beat at least, at
+    # most REFERENCE_SUB per beat) carry its pins and follow the ramps of
+    # short moves; no denser, so that the kernel folds the reference into
+    # the layers.
+    sub = min(max(8, 2 ** (levels - 1)), REFERENCE_SUB)
+    carried = pinned & (level <= math.log2(sub))
+    kr, ref_values = kp[carried], values[carried]
+    moved = ref_values
     if keypose_times is None or ref_values.shape[0] < 2:
-        return (hier, level, *_reference(hier, kr, ref_values, rest, lim))
-    times = np.asarray(keypose_times, dtype=float)[ref_kp]
-    # The fitted ease of a short move (a few reference knots) overshoots the
-    # ease's own peaks: measure each move and shorten those still too fast.
-    cap = None
-    for _ in range(6):
-        moved = reachable(ref_values, times, lim, cap)
-        ref = _reference(hier, kr, moved, rest, lim)
-        over = _move_excess(ref, kr, times, lim)
-        if not np.any(over > 1.0):
-            break
+        ref = _reference(hier, kr, ref_values, rest, lim, sub)
+    else:
+        times = np.asarray(keypose_times, dtype=float)[carried]
+        # The fitted ease of a short move (a few reference knots) overshoots
+        # the ease's own peaks: measure each move and shorten those still too
+        # fast.
+        dt = np.maximum(np.diff(times), 0.0)[:, None]
+        cap = None
+        moved = reachable(ref_values, times, lim)
         dist = np.abs(np.diff(moved, axis=0))
-        cap = np.where(over > 1.0, dist / np.maximum(over, 1.0), np.inf if cap is None else cap)
-    return (hier, level, *ref)
+        ramps = ramp(dt, lim.velocity, lim.acceleration, dist)
+        for _ in range(8):
+            ref = _reference(hier, kr, moved, rest, lim, sub, ramps)
+            over = _move_excess(ref, kr, times, lim)
+            bad = over > 1.0
+            if not bad.any():
+                break
+            # A ramp sharper than the knots can follow overshoots: soften it
+            # where the move still fits, else shorten the move.
+            softer = np.minimum(ramps * 1.5, 0.5)
+            soften = (
+                bad & (ramps < 0.5) & (dist <= _covers(dt, lim.velocity, lim.acceleration, softer))
+            )
+            ramps = np.where(soften, softer, ramps)
+            shorten = bad & ~soften
+            if shorten.any():
+                cap = np.where(
+                    shorten, dist / np.maximum(over, 1.0), np.inf if cap is None else cap
+                )
+                moved = reachable(ref_values, times, lim, cap)
+                dist = np.abs(np.diff(moved, axis=0))
+    held = np.zeros((kp.size, q.shape[1]), dtype=bool)
+    held[carried] = np.abs(moved - ref_values) <= 1e-12 * (1.0 + np.abs(ref_values))
+    reached = np.full((kp.size, q.shape[1]), np.nan)
+    reached[carried] = moved
+    layers, spacing = keypose_layers(hier, kp[pinned])
+    return Decomposition(hier, level, layers, spacing, *ref, held, reached)
+
+
+def keypose_layers(hier: Hierarchy, pins: FloatArray) -> tuple[list[FloatArray], float]:
+    """The kernel's layers, corrected so that at every pin (beats) the
+    coarsest passes through the full motion with its slope (the keypose at
+    rest) and each finer one vanishes, value and slope: then any weights
+    with the coarsest layer at 1 keep the keypose (Insight 2), and so do
+    lower weights where the reference passes through it too.
+
+    Each layer ``f_k`` (``k >= 1``) loses the smoothest curve ``g_k`` that
+    matches its value and slope at the pins (``g`` minimises
+    ``int g''^2 + g^2 du``: a bump about a beat wide, shaped by the pins
+    around it), and ``f_0`` gains their sum, so the full motion is unchanged.
+    The layers are returned on the finest layer's grid, as the kernel allows;
+    returns ``(layers, spacing)``.
+    """
+    layers = list(hier.layers)
+    if not pins.size or len(layers) == 1:
+        return [np.ascontiguousarray(c.coefficients) for c in layers], hier.spacing
+    fine = layers[-1].spacing
+    out = []
+    for layer in layers:
+        while layer.spacing > fine * (1 + 1e-12):
+            layer = layer.refine()
+        out.append(np.array(layer.coefficients))
+    solver = _Smoothest(out[0].shape[0], fine, hier.origin)
+    rows = solver.rows(pins)  # values, then slopes, at every pin
+    corr = solver.solve(rows, [rows @ c for c in out[1:]])
+    for c, g in zip(out[1:], corr, strict=True):
+        c -= g
+        out[0] += g
+    return [np.ascontiguousarray(c) for c in out], fine
+
+
+class _Smoothest:
+    """The coefficients ``g`` on a uniform cubic grid minimising
+    ``int g''^2 + g^2 du`` with given values and slopes at some points, for
+    many right-hand sides at once (a sparse KKT solve)."""
+
+    def __init__(self, n_rows: int, spacing: float, origin: float) -> None:
+        from scipy import sparse
+
+        self.n, self.h, self.origin = n_rows, spacing, origin
+        n_int = n_rows - 3
+        x, gw = np.polynomial.legendre.leggauss(4)
+        t = 0.5 * (x + 1.0)
+        b0, _, b2 = (_basis(t, nu) for nu in range(3))
+        # Per interval the same 4x4 block: int B_a B_b and int B_a'' B_b''.
+        w = 0.5 * gw * spacing
+        mass = np.einsum("p,pa,pb->ab", w, b0, b0)
+        bend = np.einsum("p,pa,pb->ab", w, b2, b2) / spacing**4
+        block = bend + mass
+        i = np.arange(n_int)[:, None, None] + np.arange(4)[None, :, None]
+        j = np.arange(n_int)[:, None, None] + np.arange(4)[None, None, :]
+        self.m = sparse.coo_matrix(
+            (
+                np.broadcast_to(block, (n_int, 4, 4)).reshape(-1),
+                (
+                    np.broadcast_to(i, (n_int, 4, 4)).reshape(-1),
+                    np.broadcast_to(j, (n_int, 4, 4)).reshape(-1),
+                ),
+            ),
+            shape=(n_rows, n_rows),
+        ).tocsc()
+
+    def rows(self, at: FloatArray) -> Any:
+        from scipy import sparse
+
+        x = np.clip((at - self.origin) / self.h, 0.0, self.n - 3)
+        i = np.minimum(np.floor(x).astype(int), self.n - 4)
+        t = x - i
+        cols = i[:, None] + np.arange(4)[None, :]
+        val, slope = _basis(t, 0), _basis(t, 1) / self.h
+        m = at.size
+        data = np.concatenate([val, slope]).reshape(-1)
+        r = np.repeat(np.arange(2 * m), 4)
+        c = np.concatenate([cols, cols]).reshape(-1)
+        return sparse.csr_matrix((data, (r, c)), shape=(2 * m, self.n))
+
+    def solve(self, a: Any, rhs: list[FloatArray]) -> list[FloatArray]:
+        """The coefficients meeting ``a @ g = rhs[i]`` for each block of
+        columns ``rhs[i]``; ``a`` from :meth:`rows`."""
+        from scipy import sparse
+        from scipy.sparse.linalg import splu
+
+        kkt = sparse.bmat([[self.m, a.T], [a, None]], format="csc")
+        lu = splu(kkt)
+        widths = [r.shape[1] for r in rhs]
+        b = np.zeros((kkt.shape[0], sum(widths)))
+        b[self.n :] = np.hstack(rhs)
+        x = lu.solve(b)[: self.n]
+        return np.split(x, np.cumsum(widths)[:-1], axis=1)
+
+
+def _basis(t: FloatArray, nu: int) -> FloatArray:
+    """Uniform cubic B-spline basis on unit spacing: ``(len(t), 4)``."""
+    t = np.asarray(t, dtype=float)
+    if nu == 0:
+        b = [(1 - t) ** 3, 3 * t**3 - 6 * t**2 + 4, -3 * t**3 + 3 * t**2 + 3 * t + 1, t**3]
+    elif nu == 1:
+        b = [-3 * (1 - t) ** 2, 9 * t**2 - 12 * t, -9 * t**2 + 6 * t + 3, 3 * t**2]
+    else:
+        b = [6 * (1 - t), 18 * t - 12, -18 * t + 6, 6 * t]
+    return np.stack(b, axis=-1) / 6.0
 
 
 def _move_excess(
@@ -173,8 +346,6 @@ def _move_excess(
     """Per move between consecutive keyposes and joint, the reference's peak
     speed (and acceleration) over :data:`MOVE_LIMIT` of the limit, at the
     mean tempo of the move: above 1 where the move is too fast."""
-    from .bspline import UniformBSpline
-
     coefs, origin, spacing = ref
     curve = UniformBSpline(coefs, spacing, origin=origin)
     x = np.linspace(0.0, 1.0, 65)
@@ -188,23 +359,50 @@ def _move_excess(
     return np.asarray(out, dtype=float)
 
 
-# What the reference's move between keyposes (:func:`_ease`, ramp 1/4) needs
-# to cover a distance D in a time T: a peak speed of 4/3 D/T and a peak
-# acceleration of 8 D/T^2. The rest is headroom for the tempo changing
-# within the move and the spline's fit of it.
-EASE_SPEED, EASE_ACCEL, REACH_SAFETY = 4.0 / 3.0, 8.0, 0.85
+# The reference's move between keyposes (:func:`_ease`) speeds up and slows
+# down with smoothsteps over a share ``rho`` of its time at each end and
+# cruises between: over a distance D in a time T its peak speed is
+# D / (T (1 - rho)) and its peak acceleration 1.5 D / (rho (1 - rho) T^2).
+RAMP_MIN, RAMP_DEFAULT, RAMP_ACCEL = 0.1, 0.25, 1.5
+REACH_SAFETY = 0.9
+"""Share of the limits the move is planned for; the rest is headroom for the
+tempo changing within the move and the spline's fit of it."""
 MOVE_LIMIT = 0.95
 """Share of the limits a fitted reference move may use (the tempo changes
 within a move, which the mean tempo of the check does not see)."""
+REFERENCE_SUB = 32
+"""At most this many reference knots per beat."""
+
+
+def ramp(dt: Any, velocity: Any, acceleration: Any = None, distance: Any = None) -> Any:
+    """The ramp share ``rho`` of a move of ``dt`` [s]: :data:`RAMP_DEFAULT`
+    where that covers ``distance`` [rad] (the gentlest), else the one that
+    covers the most: where the speed and the acceleration limit bind
+    together (``rho = 1.5 v / (a T)``), at least :data:`RAMP_MIN` (the
+    spline must follow the ramps), at most 1/2."""
+    dt = np.maximum(dt, 1e-12)
+    if acceleration is None:
+        best = np.broadcast_to(RAMP_MIN, np.broadcast(dt, velocity).shape).copy()
+    else:
+        best = np.clip(RAMP_ACCEL * velocity / (acceleration * dt), RAMP_MIN, 0.5)
+    if distance is None:
+        return best
+    gentle = distance <= _covers(dt, velocity, acceleration, RAMP_DEFAULT) * (1 + 1e-9)
+    return np.where(gentle, RAMP_DEFAULT, best)
+
+
+def _covers(dt: Any, velocity: Any, acceleration: Any, rho: Any) -> Any:
+    out = REACH_SAFETY * velocity * dt * (1.0 - rho)
+    if acceleration is not None:
+        far = REACH_SAFETY * acceleration * dt * dt * rho * (1.0 - rho) / RAMP_ACCEL
+        out = np.minimum(out, far)
+    return out
 
 
 def reach(dt: Any, velocity: Any, acceleration: Any = None) -> Any:
     """The largest distance [rad] the reference's C2 rest-to-rest move covers
     in ``dt`` [s] within :data:`REACH_SAFETY` of the limits."""
-    out = REACH_SAFETY * velocity * dt / EASE_SPEED
-    if acceleration is not None:
-        out = np.minimum(out, REACH_SAFETY * acceleration * dt * dt / EASE_ACCEL)
-    return out
+    return _covers(dt, velocity, acceleration, ramp(dt, velocity, acceleration))
 
 
 def reachable(
@@ -286,12 +484,13 @@ def sample_weights(u: FloatArray, kp: FloatArray, levels: int, window: float, sp
     return w
 
 
-def _ease(x: FloatArray, ramp: float = 0.25) -> FloatArray:
+def _ease(x: FloatArray, ramp: Any = RAMP_DEFAULT) -> FloatArray:
     """A C2 move from 0 to 1 over [0, 1] whose speed rises and falls with
-    smoothsteps over ``ramp`` at each end and is constant between: the peak
-    speed is only ``1 / (1 - ramp)`` times the mean (the quintic ease of
-    Eq. 17 needs 1.875), so the reference is as slow as it can be."""
+    smoothsteps over ``ramp`` (broadcast against ``x``) at each end and is
+    constant between: the peak speed is only ``1 / (1 - ramp)`` times the
+    mean (the quintic ease of Eq. 17 needs 1.875)."""
     x = np.clip(x, 0.0, 1.0)
+    ramp = np.asarray(ramp, dtype=float)
 
     def rise(t: FloatArray) -> FloatArray:  # integral of the smoothstep 3t^2 - 2t^3
         t = t / ramp
@@ -305,23 +504,31 @@ def _ease(x: FloatArray, ramp: float = 0.25) -> FloatArray:
 
 
 def _reference(
-    hier: Hierarchy, kp: FloatArray, values: FloatArray, rest: FloatArray, lim: JointLimits
+    hier: Hierarchy,
+    kp: FloatArray,
+    values: FloatArray,
+    rest: FloatArray,
+    lim: JointLimits,
+    sub: int = 8,
+    ramps: FloatArray | None = None,
 ) -> tuple[FloatArray, float, float]:
     """The curve the coarsest layer is attenuated toward: the keypose postures
     joined by C2 moves that stop at each keypose (held before the first and
-    after the last), or the clipped rest pose when there are no keyposes."""
+    after the last), or the clipped rest pose when there are no keyposes.
+    ``ramps`` ``(moves, joints)``: each move's ramp share (:func:`ramp`)."""
     coarse = hier.layers[0]
     if kp.size == 0:
         c = np.repeat(np.clip(rest, lim.lower, lim.upper)[None, :], coarse.n_intervals + 3, axis=0)
         return c, coarse.origin, coarse.spacing
-    sub = 8
     lo, hi = coarse.domain
     u = np.linspace(lo, hi, coarse.n_intervals * sub * 4 + 1)
     i = np.clip(np.searchsorted(kp, u, side="right") - 1, 0, kp.size - 1)
     j = np.minimum(i + 1, kp.size - 1)
     span = np.where(j > i, kp[j] - kp[i], 1.0)
-    ease = _ease((u - kp[i]) / span)
-    curve = values[i] + ease[:, None] * (values[j] - values[i])
+    # Per move and joint (``ramps`` is (moves, joints)), or one for all.
+    rho = RAMP_DEFAULT if ramps is None or not ramps.size else ramps[np.minimum(i, kp.size - 2)]
+    ease = _ease(((u - kp[i]) / span)[:, None], rho)
+    curve = values[i] + ease * (values[j] - values[i])
     ref = fit(
         u,
         curve,

@@ -1158,7 +1158,7 @@ def _default_data() -> str | None:
 @click.option(
     "--perform",
     is_flag=True,
-    help="Also follow the target beats live (and a +-20 %% tempo ramp) with the performer.",
+    help="Also follow the target beats live (and a +-20 % tempo ramp) with the performer.",
 )
 @click.option(
     "-o",

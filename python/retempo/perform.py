@@ -91,7 +91,7 @@ from typing import Any
 import numpy as np
 
 from . import _core
-from ._decomposition import keypose_beats, keypose_hierarchy, sample_weights, segment_boundaries
+from ._decomposition import decompose, keypose_beats, sample_weights, segment_boundaries
 from ._interp import interp_rows
 from ._plan import resolve
 from ._validate import FloatArray, as_float_array, check_finite, int_at_least, positive_scalar
@@ -451,11 +451,19 @@ class Performer:
         # The live tempo is not known yet: the reference reaches each keypose
         # as the source tempo allows (faster beats degrade as they come).
         kp_t = np.asarray(plan.source.to_time(kp_h), dtype=float) if kp_h.size else None
-        hier, _, self._ref, self._ref_origin, self._ref_spacing = keypose_hierarchy(
-            u, q, kp_h, int(levels), origin, w, rest, lim, keypose_times=kp_t
+        dec = decompose(u, q, kp_h, int(levels), origin, w, rest, lim, keypose_times=kp_t)
+        self._hier = hier = dec.hierarchy
+        self._ref, self._ref_origin, self._ref_spacing = (
+            dec.reference,
+            dec.reference_origin,
+            dec.reference_spacing,
         )
-        self._layers = [np.ascontiguousarray(layer.coefficients) for layer in hier.layers]
+        self._layers = dec.layers
         self._origin, self._spacing = hier.origin, hier.spacing
+        # Knot intervals of each kernel layer per interval of layer 0.
+        self._per_interval = [
+            round((c.shape[0] - 3) / hier.layers[0].n_intervals) for c in self._layers
+        ]
         self._u_range = (float(lo), math.inf if self.loop else float(hi))
         """Motion beats the performance can play (a looped take has no end)."""
         self._h_range = (float(lo), float(hi_h))
@@ -628,7 +636,7 @@ class Performer:
             scaled = _core.scale_layers(
                 layers,
                 origin,
-                self._spacing,
+                self._spacing / self._per_interval[0],
                 ref,
                 ref_origin,
                 self._ref_spacing,
@@ -719,12 +727,13 @@ class Performer:
         a little past its end), so that a re-plan costs the same however long
         the dance is. Returns ``(layers, origin, reference, reference origin)``."""
         h = self._spacing
-        n0 = self._layers[0].shape[0] - 3
-        # In knot intervals of layer 0; layer k has 2**k per interval.
+        n0 = (self._layers[0].shape[0] - 3) // self._per_interval[0]
+        # In knot intervals of layer 0.
         first = max(0, math.floor((u0 - self._origin) / h) - 2)
         last = min(n0, math.ceil((u1 - self._origin) / h) + 3)
         origin = self._origin + first * h
-        layers = [c[first * 2**k : last * 2**k + 3] for k, c in enumerate(self._layers)]
+        per = zip(self._per_interval, self._layers, strict=True)
+        layers = [c[first * p : last * p + 3] for p, c in per]
         r0 = round((origin - self._ref_origin) / self._ref_spacing)
         rows = round((last - first) * h / self._ref_spacing) + 3
         ref = self._ref[max(0, r0) : max(0, r0) + rows]

@@ -13,8 +13,10 @@ beat, and as much detail is kept as the limits allow:
    survive any attenuation of detail (Insight 2) and blending between
    segments cannot set them moving. A keypose closer than two beats to
    another is pinned in the coarsest finer layer with room for it
-   (:func:`pin_levels`), and survives as long as that layer keeps its
-   weight there.
+   (:func:`pin_levels`); the layers are then corrected (each finer layer
+   less the smoothest curve through its values and slopes at the pins, the
+   coarsest plus their sum, so the motion is unchanged) so that it too
+   survives any attenuation of detail.
 2. A C2 time warp maps output time to beats through the target beat times,
    so velocities are limited in output time: dtheta/dt = dtheta/du du/dt.
 3. Per beat segment and joint the Rust core attenuates the layer weights from
@@ -53,7 +55,11 @@ import numpy as np
 
 from . import _core
 from ._decomposition import (
+    MOVE_LIMIT,
+    REACH_SAFETY,
+    Decomposition,
     clear_keyposes,
+    decompose,
     keypose_beats,
     keypose_hierarchy,
     reach,
@@ -207,10 +213,12 @@ class ScaleResult:
         """Output times [s] of the keyposes (they sit on the target beats)."""
         self.pin_levels: np.ndarray = np.full(keypose_beats.size, -1, dtype=np.int64)
         """Per keypose, the layer that carries its posture and zero velocity
-        (-1: none). Layer 0 carries keyposes two beats apart, so they survive
-        any weighting of the detail; a closer one is carried by the coarsest
-        layer with room for it, and survives as long as that layer and the
-        coarser ones keep their full weight there."""
+        (-1: none). Layer 0 carries keyposes two beats apart, a closer one
+        the coarsest layer with room for it. Every pinned keypose survives
+        any weighting of the detail (the layers the kernel weighs are
+        corrected to pass through it, see
+        :func:`retempo._decomposition.keypose_layers`), and any attenuation
+        of the coarsest layer where the reference reaches it too."""
         self.report = report
         self.joint_names: tuple[str, ...] = plan.output_names
         self.scaled_joints: tuple[str, ...] = plan.scaled
@@ -278,14 +286,14 @@ def _room(lim: JointLimits, margin: float) -> FloatArray:
     return np.where(np.isfinite(span), ROOM * span, 0.0)
 
 
-def _run_kernel(layers, hier, ref, ref_origin, ref_spacing, lim, bounds, target, plan, opts):
+def _run_kernel(dec: Decomposition, lim, bounds, target, plan, opts):
     return _core.scale_layers(
-        layers,
-        hier.origin,
-        hier.spacing,
-        ref,
-        ref_origin,
-        ref_spacing,
+        dec.layers,
+        dec.hierarchy.origin,
+        dec.layer_spacing,
+        dec.reference,
+        dec.reference_origin,
+        dec.reference_spacing,
         np.ascontiguousarray(lim.lower),
         np.ascontiguousarray(lim.upper),
         np.ascontiguousarray(lim.velocity),
@@ -340,8 +348,13 @@ def _missed_keyposes(
     original: FloatArray,
     lim: JointLimits,
     attenuated: dict[str, float],
+    held: np.ndarray | None = None,
+    reached: FloatArray | None = None,
 ) -> list[dict[str, Any]]:
-    """The keyposes not kept at the target beat, with the achieved error and why."""
+    """The keyposes not kept at the target beat, with the achieved error and
+    why; ``held`` ``(keyposes, joints)`` marks where every weighting of the
+    layers keeps the keypose, ``reached`` the postures the reference passes
+    (:class:`retempo._decomposition.Decomposition`)."""
     if not result.keyposes.size:
         return []
     # The keyposes may fall after the last output sample: evaluate the curve.
@@ -359,7 +372,10 @@ def _missed_keyposes(
             continue
         j = int(bad[np.argmax(err[i, bad])])
         name = names[j]
-        pair = _pair_reason(result, original, lim, i, j) if i > 0 else None
+        covered = None
+        if reached is not None and i > 0 and not held[i, j]:
+            covered = float(abs(reached[i, j] - reached[i - 1, j]))
+        pair = _pair_reason(result, original, lim, i, j, covered) if i > 0 else None
         if pair is None and j in out_of_reach:
             pair = (
                 f"{name}: follows the keypose at beat {out_of_reach[j]:.4g}, which is out "
@@ -373,6 +389,13 @@ def _missed_keyposes(
             reason = pair
         elif not result.pinned[i]:
             reason = "not pinned: too close to other keyposes for the finest layer"
+        elif held is not None and not held[i, j]:
+            reason = (
+                f"{name}: not held: the reference's fitted move to it from the keypose "
+                "before, shortened to keep within the limits, stops short of it"
+                if i > 0
+                else f"{name}: not held by the reference"
+            )
         elif result.pin_levels[i] > 0:
             reason = (
                 f"{name}: layer {result.pin_levels[i]}, which carries this keypose "
@@ -394,16 +417,26 @@ def _missed_keyposes(
 
 
 def _pair_reason(
-    result: ScaleResult, original: FloatArray, lim: JointLimits, i: int, j: int
+    result: ScaleResult,
+    original: FloatArray,
+    lim: JointLimits,
+    i: int,
+    j: int,
+    covered: float | None = None,
 ) -> str | None:
     """Why keypose ``i`` cannot be reached on joint ``j`` from keypose ``i-1``
-    in the time between them, or None when the move fits the reference."""
+    in the time between them, or None when the move fits the reference.
+    ``covered`` [rad]: how far the reference's fitted move goes, where it
+    stops short."""
     name = result.scaled_joints[j]
     d = float(abs(original[i, j] - original[i - 1, j]))
     dt = float(result.keyposes[i] - result.keyposes[i - 1])
     v = float(lim.velocity[j])
     a = None if lim.acceleration is None else float(lim.acceleration[j])
     far = float(reach(dt, v, a))
+    fitted = covered is not None and covered < min(d, far)
+    if fitted:
+        far = float(covered)
     if d <= far * (1 + 1e-9):
         return None
     where = (
@@ -414,10 +447,15 @@ def _pair_reason(
     need = rest_to_rest(d, v, a)
     if need > dt:
         return f"unreachable: {where}; any rest-to-rest move needs {need:.3g} s at {limits}"
+    how = (
+        f"fitted within {MOVE_LIMIT:.0%} of {limits}"
+        if fitted
+        else f"planned for {REACH_SAFETY:.0%} of {limits}"
+    )
     return (
-        f"too far for a smooth move: {where}; a C2 rest-to-rest move within "
-        f"{limits} covers {far:.3g} rad (a time-optimal one, with jumps in "
-        f"acceleration, needs {need:.3g} s)"
+        f"too far for a smooth move: {where}; the reference's C2 rest-to-rest move, "
+        f"{how}, covers {far:.3g} rad (a time-optimal one at the limits, with jumps "
+        f"in acceleration, needs {need:.3g} s)"
     )
 
 
@@ -533,7 +571,7 @@ def scale(
     kp = keypose_beats(keyposes, plan, src)
     w = sample_weights(u, kp, int(levels), window, sparse)
     rest = plan.held[plan.scaled_columns] if robot is not None else np.mean(q, axis=0)
-    hier, pin_levels, ref, ref_origin, ref_spacing = keypose_hierarchy(
+    dec = decompose(
         u,
         q,
         kp,
@@ -552,14 +590,12 @@ def scale(
             else None
         ),
     )
-    layers = [np.ascontiguousarray(layer.coefficients) for layer in hier.layers]
+    hier, pin_levels = dec.hierarchy, dec.pin_levels
     bounds = clear_keyposes(segment_boundaries(lo, hi, blend, int(segments_per_beat)), kp, blend)
     opts = {"oversample": oversample, "margin": float(margin), "blend": blend}
     sweeps = 0
     target = plan.target
-    scaled = _run_kernel(
-        layers, hier, ref, ref_origin, ref_spacing, lim, bounds, target, plan, opts
-    )
+    scaled = _run_kernel(dec, lim, bounds, target, plan, opts)
     sweeps += scaled.iterations
     if policy == "stretch":
         for _round in range(12):
@@ -581,9 +617,7 @@ def scale(
                 trial_plan = resolve(
                     trajectory, beats, target_beats=trial, robot=robot, limits=limits, rate=rate
                 )
-                trial_scaled = _run_kernel(
-                    layers, hier, ref, ref_origin, ref_spacing, lim, bounds, trial, trial_plan, opts
-                )
+                trial_scaled = _run_kernel(dec, lim, bounds, trial, trial_plan, opts)
             except RetempoError as err:
                 # A stretch too abrupt for a monotone warp: stop stretching
                 # here and let the degrade step finish the job.
@@ -671,7 +705,9 @@ def scale(
     result = ScaleResult(plan, scaled, kp, bounds, report, samples, affine)
     result.pin_levels = pin_levels
     if kp.size:
-        report.keyposes_missed = _missed_keyposes(result, original, lim, attenuated)
+        report.keyposes_missed = _missed_keyposes(
+            result, original, lim, attenuated, dec.held, dec.reached
+        )
     if not feasible:
         listed = "; ".join(
             f"segment {d['segment']} (beats {d['beats'][0]:g}-{d['beats'][1]:g}) joint "

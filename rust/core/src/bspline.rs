@@ -63,6 +63,22 @@ impl Grid {
         }
     }
 
+    /// How many halvings of `self` give `fine` (`Some(0)` for `self` itself),
+    /// or `None` when `fine` is not a dyadic refinement of it.
+    pub fn refinements_to(&self, fine: &Grid) -> Option<u32> {
+        let mut g = *self;
+        for m in 0..=52 {
+            if g == *fine {
+                return Some(m);
+            }
+            if g.spacing <= fine.spacing {
+                return None;
+            }
+            g = g.refined();
+        }
+        None
+    }
+
     /// Knot interval index and local parameter `t` in [0, 1] of `u`, or an
     /// error naming `arg[index]` when `u` is outside the domain. A sliver of
     /// round-off beyond either end is accepted as the end itself.

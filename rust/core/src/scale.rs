@@ -3,7 +3,8 @@
 //! # Model
 //!
 //! The motion is a hierarchy of `L` layers `f_0 .. f_(L-1)` over `J` joints in
-//! the beat parameter `u` (layer `k` on a grid of spacing `h0 / 2^k`), plus a
+//! the beat parameter `u` (layer `k` on a grid of spacing `h0 / 2^k`, or a
+//! dyadic refinement of it that refines layer `k - 1`'s), plus a
 //! reference curve `r` (the keypose-interpolating curve, or a constant rest
 //! pose). A [`TimeWarp`] maps output time `tau` [s] to `u`. The output is
 //!
@@ -413,17 +414,17 @@ impl Fine {
         let l_n = m.n_layers();
         let jn = m.joints;
         let grid = m.curves[l_n].grid;
-        // S_(k+1) = refine(S_k on grid k) + f_k: one refinement per level.
+        // S_(k+1) = refine(S_k onto grid k) + f_k: one refinement per halving.
         let mut cum: Vec<Vec<f64>> = Vec::with_capacity(l_n);
         let mut g = m.curves[1].grid;
         cum.push(m.curves[1].coef.clone());
         for k in 1..l_n {
-            {
+            while g != m.curves[k + 1].grid {
                 use rayon::prelude::*;
                 crate::par::enter();
                 cum.par_iter_mut().for_each(|c| *c = refine_raw(&g, c, jn));
+                g = g.refined();
             }
-            g = g.refined();
             let mut next = cum[k - 1].clone();
             for (a, &x) in next.iter_mut().zip(&m.curves[k + 1].coef) {
                 *a += x;
@@ -2858,14 +2859,16 @@ fn search(
     let mut curves = vec![validate_curve("reference", None, reference, joints)?];
     for (k, c) in layers.iter().enumerate() {
         curves.push(validate_curve("layers", Some(k), c, joints)?);
-        if k > 0 && c.grid != layers[k - 1].grid.refined() {
+        // A layer may sit on a finer grid than its own spacing needs (e.g.
+        // with keypose corrections): any dyadic refinement of the last one.
+        if k > 0 && layers[k - 1].grid.refinements_to(&c.grid).is_none() {
             return Err(invalid(
                 "layers",
                 format!(
-                    "layer {k}'s grid {:?} is not layer {}'s halved ({:?})",
+                    "layer {k}'s grid {:?} is neither layer {}'s ({:?}) nor a halving of it",
                     c.grid,
                     k - 1,
-                    layers[k - 1].grid.refined()
+                    layers[k - 1].grid
                 ),
             ));
         }
@@ -3503,6 +3506,70 @@ mod tests {
             .map(|i| vel[i * jn].abs())
             .fold(0.0, f64::max);
         assert!(top > 0.97 * v[0], "{top} vs {}", v[0]);
+    }
+
+    #[test]
+    fn layers_on_a_finer_grid_scale_alike() {
+        // Every layer refined exactly onto the finest grid is the same model.
+        let (st, warp, r, opts, v) = tight_velocity();
+        let fine = *st.grids.last().unwrap();
+        let refined: Vec<Vec<f64>> = st
+            .grids
+            .iter()
+            .zip(&st.layers)
+            .map(|(&g, c)| {
+                let (mut g, mut c) = (g, c.clone());
+                while g != fine {
+                    c = refine_raw(&g, &c, st.joints);
+                    g = g.refined();
+                }
+                c
+            })
+            .collect();
+        let curves: Vec<Curve> = refined
+            .iter()
+            .map(|c| Curve {
+                grid: fine,
+                coefficients: c,
+            })
+            .collect();
+        let limits = Limits {
+            lower: &[-3.0; 3],
+            upper: &[3.0; 3],
+            velocity: &v,
+            acceleration: None,
+        };
+        let q = scale(
+            &curves,
+            &st.reference(),
+            3,
+            &limits,
+            &st.boundaries(),
+            &warp,
+            &opts,
+        )
+        .unwrap();
+        assert_eq!(q.feasible(), r.feasible());
+        for (a, b) in q.levels().iter().zip(r.levels()) {
+            assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+        }
+        let tau = dense_times(&r, &opts, 1);
+        for (a, b) in eval(&q, &tau, 1).iter().zip(eval(&r, &tau, 1)) {
+            assert!((a - b).abs() < 1e-9 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+        // A grid that is not a halving of the one before is refused.
+        let mut bad = st.curves();
+        bad[2].grid = st.grids[0];
+        let err = scale(
+            &bad,
+            &st.reference(),
+            3,
+            &limits,
+            &st.boundaries(),
+            &warp,
+            &opts,
+        );
+        assert!(err.unwrap_err().to_string().contains("layer 2"));
     }
 
     #[test]

@@ -262,8 +262,14 @@ fn scale_layers<'py>(
         layers.first().map_or(0, |l| l.shape()[0]),
     )?;
     for (k, layer) in layers.iter().enumerate() {
-        if k > 0 {
+        // Each layer is on its predecessor's grid halved as often as its rows
+        // say (at least once, unless it has exactly the predecessor's rows).
+        let rows = layer.shape()[0];
+        if k > 0 && g.n_coefficients() != rows {
             g = g.refined();
+            while g.n_coefficients() < rows && g.n_intervals < (1 << 40) {
+                g = g.refined();
+            }
         }
         curves.push(Curve {
             grid: grid("layers", g.origin, g.spacing, layer.shape()[0])?,
