@@ -17,7 +17,7 @@ PIP_PROGRESS := $(if $(CI),-q,)
 # Headless OpenGL for MuJoCo's offscreen renderer (EGL, with OSMesa as fallback).
 SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6
 
-.PHONY: install system-deps demo test test-rust test-python lint bench corpus corpus-perform fuzz-limits fuzz-parsers clean
+.PHONY: install system-deps demo test test-rust test-python lint bench corpus corpus-perform fuzz-limits fuzz-parsers fuzz-smoke clean
 
 system-deps:
 	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
@@ -50,7 +50,7 @@ install: $(VENV)/.deps
 demo: install
 	$(VENV)/bin/retempo demo
 
-test: install lint test-rust test-python
+test: install lint test-rust test-python fuzz-smoke
 
 test-rust:
 	cargo test -p retempo-core --release
@@ -96,11 +96,19 @@ bench: install
 clean:
 	rm -rf $(VENV) target
 
-# Coverage-guided fuzzing of the mocap readers (needs a nightly toolchain and
-# cargo-fuzz, which this installs from crates.io): FUZZ_SECONDS per target.
+# Coverage-guided fuzzing of the mocap readers with cargo-fuzz (installed
+# from crates.io when missing). cargo-fuzz needs nightly compiler flags; this
+# machine's stable toolchain accepts them with RUSTC_BOOTSTRAP=1, so no
+# nightly download is needed. FUZZ_SECONDS per target, or FUZZ_RUNS runs.
 FUZZ_SECONDS ?= 60
+FUZZ_RUNS ?=
+FUZZ_LIMIT = $(if $(FUZZ_RUNS),-runs=$(FUZZ_RUNS),-max_total_time=$(FUZZ_SECONDS))
 fuzz-parsers:
 	@command -v cargo-fuzz >/dev/null || cargo install cargo-fuzz --locked
 	cd rust && for t in asf amc bvh; do \
-		cargo +nightly fuzz run --fuzz-dir fuzz $$t -- -max_total_time=$(FUZZ_SECONDS) -max_len=8192 || exit 1; \
+		RUSTC_BOOTSTRAP=1 cargo fuzz run --fuzz-dir fuzz $$t -- $(FUZZ_LIMIT) -max_len=8192 || exit 1; \
 	done
+
+# The 60 s smoke run of `make test`: 20 s per reader.
+fuzz-smoke:
+	$(MAKE) fuzz-parsers FUZZ_SECONDS=20 FUZZ_RUNS=

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 import retempo
 from retempo import batch
-from retempo._decomposition import decompose, pin_levels, rest_to_rest
+from retempo._decomposition import decompose, pin_levels, reach, reachable, rest_to_rest
 from retempo.bspline import UniformBSpline, fit_hierarchy
 from retempo.examples import robot_dance
 
@@ -183,6 +183,24 @@ def test_any_weights_keep_the_held_keyposes(seed, levels):
         assert np.abs(theta(w1, nu) - want)[pinned].max() < 1e-8, nu
         if dec.held.any():
             assert np.abs(theta(w, nu) - want)[dec.held].max() < 1e-8, nu
+
+
+def test_an_unreachable_keypose_stops_where_the_next_is_in_reach():
+    lim = retempo.JointLimits(["a", "b"], [-20.0] * 2, [20.0] * 2, [1.0, 1.0])
+    times = np.array([0.0, 1.0, 2.0])
+    far = float(reach(1.0, 1.0))
+    # Joint a: the middle keypose is out of reach; stopping as near it as
+    # the limits allow would leave the last one out of reach, so it stops
+    # short. Joint b: all in reach.
+    values = np.array([[0.0, 0.0], [10.0, 0.5 * far], [-0.5 * far, 0.0]])
+    out = reachable(values, times, lim)
+    assert out[1, 0] == pytest.approx(0.5 * far)
+    assert out[2, 0] == pytest.approx(-0.5 * far)
+    assert np.array_equal(out[:, 1], values[:, 1])
+    # Where no stop in reach helps, the stop is as near as the limits allow.
+    values[2, 0] = -3.0 * far
+    out = reachable(values, times, lim)
+    assert out[1, 0] == pytest.approx(far) and out[2, 0] == pytest.approx(0.0)
 
 
 def test_rest_to_rest_time():

@@ -409,16 +409,30 @@ def reachable(
     values: FloatArray, times: FloatArray, lim: JointLimits, cap: FloatArray | None = None
 ) -> FloatArray:
     """Keypose postures ``(n, joints)`` that the reference can join within
-    the limits at the output ``times`` [s]: in order, each posture is moved
-    toward the one before it until the move fits (and is at most ``cap``
-    ``(n - 1, joints)`` [rad] long, where given)."""
+    the limits at the output ``times`` [s]: in order, each posture out of
+    reach of the one before is moved toward it until the move fits (and is
+    at most ``cap`` ``(n - 1, joints)`` [rad] long, where given), to the
+    nearest place from which the next keypose is in reach when there is one."""
     dt = np.maximum(np.diff(times), 0.0)[:, None]
     far = reach(dt, lim.velocity, lim.acceleration)
     if cap is not None:
         far = np.minimum(far, cap)
     out = values.copy()
-    for i in range(1, out.shape[0]):
-        out[i] = np.clip(out[i], out[i - 1] - far[i - 1], out[i - 1] + far[i - 1])
+    n = out.shape[0]
+    for i in range(1, n):
+        lo, hi = out[i - 1] - far[i - 1], out[i - 1] + far[i - 1]
+        if i + 1 < n:
+            # Out of reach: stop where the next keypose is still in reach,
+            # if any such place is.
+            a = np.maximum(lo, values[i + 1] - far[i])
+            b = np.minimum(hi, values[i + 1] + far[i])
+            both = a <= b
+            lo, hi = np.where(both, a, lo), np.where(both, b, hi)
+        out[i] = np.where(
+            (values[i] >= out[i - 1] - far[i - 1]) & (values[i] <= out[i - 1] + far[i - 1]),
+            values[i],
+            np.clip(values[i], lo, hi),
+        )
     return out
 
 

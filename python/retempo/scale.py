@@ -379,7 +379,8 @@ def _missed_keyposes(
         if pair is None and j in out_of_reach:
             pair = (
                 f"{name}: follows the keypose at beat {out_of_reach[j]:.4g}, which is out "
-                "of reach, and cannot make up the difference in the time between them"
+                "of reach: no stop there within reach leaves this one in reach in the time "
+                "between them"
             )
         if pair is not None:
             out_of_reach[j] = float(result.keypose_beats[i])
