@@ -158,11 +158,12 @@ def test_any_weights_keep_the_held_keyposes(seed, levels):
         u, y, kp, levels, 0.0, np.ones(u.size), np.zeros(joints), lim, keypose_times=times
     )
     pinned = dec.pin_levels >= 0
-    spacing = dec.layer_spacing
-    if len({c.shape[0] for c in dec.layers}) > 1:  # on their own grids: nothing to correct
-        assert levels == 1 or not pinned.any()
-        return
-    layers = [UniformBSpline(c, spacing) for c in dec.layers]
+    n0 = dec.hierarchy.layers[0].n_intervals
+    assert dec.layer_spacing == pytest.approx(1.0 / ((dec.layers[0].shape[0] - 3) / n0))
+    # Each kernel layer on a grid that refines the one before.
+    intervals = [c.shape[0] - 3 for c in dec.layers]
+    assert all(b % a == 0 for a, b in zip(intervals[:-1], intervals[1:], strict=True))
+    layers = [UniformBSpline(c, n0 / (c.shape[0] - 3)) for c in dec.layers]
     ref = UniformBSpline(dec.reference, dec.reference_spacing, origin=dec.reference_origin)
     posture = np.stack([np.interp(kp, u, y[:, j]) for j in range(joints)], axis=1)
     if dec.held.any():

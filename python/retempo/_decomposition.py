@@ -232,11 +232,13 @@ def decompose(
     held[carried] = np.abs(moved - ref_values) <= 1e-12 * (1.0 + np.abs(ref_values))
     reached = np.full((kp.size, q.shape[1]), np.nan)
     reached[carried] = moved
-    layers, spacing = keypose_layers(hier, kp[pinned])
+    layers, spacing = keypose_layers(hier, kp[pinned], level[pinned])
     return Decomposition(hier, level, layers, spacing, *ref, held, reached)
 
 
-def keypose_layers(hier: Hierarchy, pins: FloatArray) -> tuple[list[FloatArray], float]:
+def keypose_layers(
+    hier: Hierarchy, pins: FloatArray, levels: np.ndarray
+) -> tuple[list[FloatArray], float]:
     """The kernel's layers, corrected so that at every pin (beats) the
     coarsest passes through the full motion with its slope (the keypose at
     rest) and each finer one vanishes, value and slope: then any weights
@@ -247,24 +249,36 @@ def keypose_layers(hier: Hierarchy, pins: FloatArray) -> tuple[list[FloatArray],
     matches its value and slope at the pins (``g`` minimises
     ``int g''^2 + g^2 du``: a bump about a beat wide, shaped by the pins
     around it), and ``f_0`` gains their sum, so the full motion is unchanged.
-    The layers are returned on the finest layer's grid, as the kernel allows;
-    returns ``(layers, spacing)``.
+    ``levels`` are the pins' layers (:func:`pin_levels`): the layers finer
+    than the finest of them vanish at every pin already, and the others are
+    returned on its grid (pins two of its spacings apart have room there),
+    as the kernel allows; returns ``(layers, spacing of layer 0)``.
     """
     layers = list(hier.layers)
-    if not pins.size or len(layers) == 1:
+    top = int(levels.max()) if pins.size else 0
+    if top == 0:
         return [np.ascontiguousarray(c.coefficients) for c in layers], hier.spacing
-    fine = layers[-1].spacing
+    fine = layers[top].spacing
     out = []
-    for layer in layers:
+    for layer in layers[: top + 1]:
         while layer.spacing > fine * (1 + 1e-12):
             layer = layer.refine()
         out.append(np.array(layer.coefficients))
     solver = _Smoothest(out[0].shape[0], fine, hier.origin)
     rows = solver.rows(pins)  # values, then slopes, at every pin
-    corr = solver.solve(rows, [rows @ c for c in out[1:]])
-    for c, g in zip(out[1:], corr, strict=True):
-        c -= g
-        out[0] += g
+    data = np.concatenate([rows @ c for c in out[1:]], axis=1)  # layer by layer
+    # A layer already vanishes at the pins of coarser layers (up to
+    # round-off): solve only for the columns that need a correction.
+    need = np.flatnonzero(np.abs(data).max(axis=0) > 1e-12 * (1.0 + np.abs(data).max()))
+    if need.size:
+        (corr,) = solver.solve(rows, [data[:, need]])
+        flat = np.zeros((out[0].shape[0], data.shape[1]))
+        flat[:, need] = corr
+        for k, c in enumerate(out[1:]):
+            g = flat[:, k * c.shape[1] : (k + 1) * c.shape[1]]
+            c -= g
+            out[0] += g
+    out += [layer.coefficients for layer in layers[top + 1 :]]
     return [np.ascontiguousarray(c) for c in out], fine
 
 
@@ -317,15 +331,26 @@ class _Smoothest:
         """The coefficients meeting ``a @ g = rhs[i]`` for each block of
         columns ``rhs[i]``; ``a`` from :meth:`rows`."""
         from scipy import sparse
-        from scipy.sparse.linalg import splu
+        from scipy.linalg import solve_banded
 
-        kkt = sparse.bmat([[self.m, a.T], [a, None]], format="csc")
-        lu = splu(kkt)
-        widths = [r.shape[1] for r in rhs]
-        b = np.zeros((kkt.shape[0], sum(widths)))
-        b[self.n :] = np.hstack(rhs)
-        x = lu.solve(b)[: self.n]
-        return np.split(x, np.cumsum(widths)[:-1], axis=1)
+        n, m = self.n, a.shape[0]
+        kkt = sparse.bmat([[self.m, a.T], [a, None]], format="coo")
+        # Each constraint next to the coefficients it touches: the KKT
+        # matrix is then banded (a few coefficients wide), a cheap solve.
+        first = np.asarray(a.tocsr().indices).reshape(m, 4).min(axis=1)
+        key = np.concatenate([np.arange(n, dtype=float), first + 1.5])
+        order = np.argsort(key, kind="stable")
+        where = np.empty_like(order)
+        where[order] = np.arange(order.size)
+        r, c = where[kkt.row], where[kkt.col]
+        bw = int(np.abs(r - c).max())
+        ab = np.zeros((2 * bw + 1, order.size))
+        np.add.at(ab, (bw + r - c, c), kkt.data)
+        widths = [x.shape[1] for x in rhs]
+        b = np.zeros((order.size, sum(widths)))
+        b[where[n:]] = np.hstack(rhs)
+        x = solve_banded((bw, bw), ab, b, overwrite_ab=True, overwrite_b=True)
+        return np.split(x[where[:n]], np.cumsum(widths)[:-1], axis=1)
 
 
 def _basis(t: FloatArray, nu: int) -> FloatArray:
@@ -469,13 +494,16 @@ def clear_keyposes(bounds: FloatArray, kp: FloatArray, blend: float) -> FloatArr
     if kp.size == 0 or out.size < 3:
         return out
     clear = 0.5 * blend + 1.0 / 32.0
+    kp = np.sort(kp)
     for i in range(1, out.size - 1):
-        near = np.abs(kp - out[i]) < clear
-        if not near.any():
+        j = np.searchsorted(kp, out[i])
+        if not any(0 <= k < kp.size and abs(kp[k] - out[i]) < clear for k in (j - 1, j)):
             continue
         lo, hi = out[i - 1] + blend, out[i + 1] - blend
-        options = [x for k in kp for x in (k - clear, k + clear) if lo <= x <= hi]
-        options = [x for x in options if np.all(np.abs(kp - x) >= clear - 1e-12)]
+        # Only keyposes within reach of [lo, hi] can offer or block a place.
+        local = kp[np.searchsorted(kp, lo - clear) : np.searchsorted(kp, hi + clear, "right")]
+        options = [x for k in local for x in (k - clear, k + clear) if lo <= x <= hi]
+        options = [x for x in options if np.all(np.abs(local - x) >= clear - 1e-12)]
         if options:
             out[i] = min(options, key=lambda x: abs(x - out[i]))
     return out
@@ -539,9 +567,15 @@ def _reference(
     i = np.clip(np.searchsorted(kp, u, side="right") - 1, 0, kp.size - 1)
     j = np.minimum(i + 1, kp.size - 1)
     span = np.where(j > i, kp[j] - kp[i], 1.0)
-    # Per move and joint (``ramps`` is (moves, joints)), or one for all.
-    rho = RAMP_DEFAULT if ramps is None or not ramps.size else ramps[np.minimum(i, kp.size - 2)]
-    ease = _ease(((u - kp[i]) / span)[:, None], rho)
+    x = (u - kp[i]) / span
+    ease = np.repeat(_ease(x)[:, None], values.shape[1], axis=1)
+    if ramps is not None and ramps.size:
+        # Per move and joint (``ramps`` is (moves, joints)) where it is not the default.
+        move = np.minimum(i, kp.size - 2)
+        odd = ramps != RAMP_DEFAULT
+        for c in np.flatnonzero(odd.any(axis=0)):
+            at = odd[move, c]
+            ease[at, c] = _ease(x[at], ramps[move[at], c])
     curve = values[i] + ease * (values[j] - values[i])
     ref = fit(
         u,
