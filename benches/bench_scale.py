@@ -149,20 +149,24 @@ def scale_breakdown(case: Case) -> tuple[float, list[tuple[str, float]]]:
         def __getattr__(self, name: str) -> Any:
             return getattr(core, name)
 
+    dec = importlib.import_module("retempo._decomposition")
+    # (module, name, label); indented labels are parts of the stage above.
     stages = [
-        ("resolve", "resolve (arguments, beat grids)"),
-        ("_keypose_beats", "keypose beats"),
-        ("_sample_weights", "dense/sparse sample weights"),
-        ("fit_hierarchy", "fit_hierarchy (Rust LSQ, 5 levels)"),
-        ("_reference", "reference curve (numpy + Rust fit)"),
-        ("_missed_keyposes", "report: keyposes missed"),
-        ("_retained", "report: retained energy (Rust segment energies)"),
-        ("ScaleResult", "result: trajectory from those samples"),
+        (mod, "resolve", "resolve (arguments, beat grids)"),
+        (mod, "keypose_beats", "keypose beats"),
+        (mod, "sample_weights", "dense/sparse sample weights"),
+        (mod, "decompose", "decomposition"),
+        (dec, "fit_hierarchy", "  fit_hierarchy (Rust LSQ, 5 levels)"),
+        (dec, "_reference", "  reference curve (numpy + Rust fit)"),
+        (dec, "keypose_layers", "  keypose correction (banded solve)"),
+        (mod, "_missed_keyposes", "report: keyposes missed"),
+        (mod, "_retained", "report: retained energy (Rust segment energies)"),
+        (mod, "ScaleResult", "result: trajectory from those samples"),
     ]
     with ExitStack() as stack:
         stack.enter_context(patched(mod, "_core", CoreProxy()))
-        for attr, label in stages:
-            stack.enter_context(patched(mod, attr, watch.wrap(label, getattr(mod, attr))))
+        for owner, attr, label in stages:
+            stack.enter_context(patched(owner, attr, watch.wrap(label, getattr(owner, attr))))
         t0 = time.perf_counter()
         retempo.scale(
             case.trajectory,
@@ -173,8 +177,8 @@ def scale_breakdown(case: Case) -> tuple[float, list[tuple[str, float]]]:
             keyposes=case.dance.keypose_beats,
         )
         total = time.perf_counter() - t0
-    order = [label for _, label in stages[:5]] + ["Rust scale_layers (weights, blend)"]
-    order += [label for _, label in stages[5:]]
+    order = [label for _, _, label in stages[:7]] + ["Rust scale_layers (weights, blend)"]
+    order += [label for _, _, label in stages[7:]]
     rows = [(label, watch.seconds.get(label, 0.0)) for label in order]
     accounted = sum(s for label, s in rows if not label.startswith("  "))
     rows.append(("other python (keypose error, bookkeeping)", total - accounted))
