@@ -11,19 +11,23 @@ and every keypose not kept is listed in the report with its reason.
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from retempo import batch
 
 TAKES = ["05_02", "05_04", "05_10", "60_01", "61_03", "005_09"]
+# Attenuating detail never moves a pinned keypose: a keypose is lost only to
+# a move the limits cannot make (or, in the degrade step, to its joint being
+# drawn toward a centre pose).
 REASONS = (
     "unreachable: ",
     "too far for a smooth move: ",
-    "attenuated there to meet its limits",
     "attenuated to ",
     "follows the keypose at beat",
-    "not pinned:",
 )
+_MOVE = re.compile(r"in ([0-9.e+-]+) s; .*needs ([0-9.e+-]+) s")
 
 
 @pytest.fixture(scope="module")
@@ -74,3 +78,12 @@ def test_every_keypose_not_kept_is_reported_with_its_reason(rows):
         assert r["n_keyposes_reported"] == r["n_keyposes"] - r["n_kept"], where
         for reason in (r["keyposes_missed"] or "").split("; beat ")[: r["n_keyposes_reported"]]:
             assert any(k in reason for k in REASONS), f"{where}: {reason}"
+            move = _MOVE.search(reason)
+            if "unreachable: " in reason:
+                # Any rest-to-rest move needs more time than there is.
+                assert move and float(move[2]) > float(move[1]), f"{where}: {reason}"
+            if "too far for a smooth move: " in reason:
+                # Only a move with jumps in acceleration would make it, and
+                # the reason says how far the smooth one goes.
+                assert move and float(move[2]) <= float(move[1]), f"{where}: {reason}"
+                assert " covers " in reason, f"{where}: {reason}"
