@@ -228,7 +228,7 @@ def test_override_policy_errors(tmp_path):
 
 
 def test_unknown_policy_lists_installed():
-    with pytest.raises(RetempoError, match=r"no limit policie? named 'tight'.*margin"):
+    with pytest.raises(RetempoError, match=r"no limit policy named 'tight'.*margin"):
         limits_for(small_robot(), "tight")
 
 

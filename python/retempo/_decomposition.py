@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from ._plan import Plan
 
 __all__ = [
+    "DEFAULT_DETECTOR",
     "MOVE_LIMIT",
     "REACH_SAFETY",
     "Decomposition",
@@ -40,9 +41,24 @@ __all__ = [
 ]
 
 
-def keypose_beats(keyposes: Any, plan: Plan, positions: FloatArray) -> FloatArray:
+DEFAULT_DETECTOR = "speed-minima"
+"""The keypose detector of ``keyposes="auto"``."""
+
+
+def keypose_beats(
+    keyposes: Any, plan: Plan, positions: FloatArray, detector: str | None = None
+) -> FloatArray:
+    """The keyposes as source beats: detected by the registered keypose
+    detector ``detector`` (default :data:`DEFAULT_DETECTOR`) for ``"auto"``,
+    else as given."""
     from .keyposes import Keyposes, detect
 
+    if detector is not None and not isinstance(detector, str):
+        raise RetempoError(
+            f"keypose_detector: expected a detector name, got {type(detector).__name__}"
+        )
+    if detector is not None and not (isinstance(keyposes, str) and keyposes == "auto"):
+        raise RetempoError("keypose_detector: picks the detector of keyposes='auto' only")
     if keyposes is None:
         return np.zeros(0)
     if isinstance(keyposes, str):
@@ -50,7 +66,8 @@ def keypose_beats(keyposes: Any, plan: Plan, positions: FloatArray) -> FloatArra
             raise RetempoError(
                 f"keyposes: expected 'auto', None, beats or Keyposes, got {keyposes!r}"
             )
-        found = detect((positions, plan.trajectory.times), method="speed-minima", beats=plan.source)
+        method = DEFAULT_DETECTOR if detector is None else detector
+        found = detect((positions, plan.trajectory.times), method=method, beats=plan.source)
         beats = found.beats
     elif isinstance(keyposes, Keyposes):
         beats = (

@@ -88,6 +88,7 @@ def resolve(
     robot: Any = None,
     limits: JointLimits | None = None,
     rate: float | None = None,
+    limit_policy: str | None = None,
 ) -> Plan:
     if not isinstance(trajectory, JointTrajectory):
         raise RetempoError(
@@ -102,11 +103,13 @@ def resolve(
         target = target_beats if isinstance(target_beats, BeatGrid) else BeatGrid(target_beats)
     if (robot is None) == (limits is None):
         raise RetempoError("give exactly one of robot= and limits=")
+    if limit_policy is not None and robot is None:
+        raise RetempoError("limit_policy: applies to robot= limits; not with limits=")
     names = set(trajectory.joint_names)
     if robot is not None:
         from .limits import limits_for
 
-        all_limits = limits_for(robot)
+        all_limits = limits_for(robot, limit_policy)
         scaled = tuple(n for n in robot.upper_body if n in names)
         if not scaled:
             raise RetempoError(

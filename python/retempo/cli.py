@@ -701,13 +701,19 @@ def _source_trajectory(path: str, skeleton: str | None, fps: float | None, robot
         return retarget(motion, robot), motion
 
 
-def _source_beats(traj: Any, motion: Any, source_bpm: float | None, source_beats: Any) -> Any:
+def _source_beats(
+    traj: Any, motion: Any, source_bpm: float | None, source_beats: Any, beats_from: Any = None
+) -> Any:
     """The source beat grid: ``source_beats`` (a BeatGrid or a beat file), a
-    constant ``source_bpm``, or estimated from the motion."""
+    constant ``source_bpm``, or from the motion by the beat source
+    ``beats_from`` (default ``motion``, the kinematic estimate)."""
     from . import beats as beat_sources
 
-    if source_bpm is not None and source_beats is not None:
-        raise RetempoError("give at most one of --source-bpm and --source-beats")
+    if sum(x is not None for x in (source_bpm, source_beats, beats_from)) > 1:
+        raise RetempoError("give at most one of --source-bpm, --source-beats and --beats-from")
+    if beats_from is not None:
+        with _progress.step(f"beats from {beats_from}"):
+            return beat_sources.load(beats_from, motion if motion is not None else traj)
     if isinstance(source_beats, beat_sources.BeatGrid):
         return source_beats
     if source_beats is not None:
@@ -791,12 +797,15 @@ def _prepare(
     source_bpm: float | None,
     source_beats: str | None,
     render_path: str | None = None,
+    beats_from: str | None = None,
 ) -> tuple[Any, Any, Any, dict[str, Any]]:
     """Check the input arguments (cheaply), then load: (robot, source
     trajectory, source beats, target keyword arguments)."""
     from .robots import load_robot
 
     _check_motion(motion, skeleton, fps)
+    if beats_from is not None:
+        _check_registered("beat_sources", beats_from, "--beats-from")
     spec = _target_spec(speed, bpm, beats_file)
     source_bpm, source_grid = _beats_spec(
         source_bpm, source_beats, "--source-bpm", "--source-beats"
@@ -804,8 +813,47 @@ def _prepare(
     robot = load_robot(robot_name)
     _check_renderable(robot, render_path)
     traj, mocap = _source_trajectory(motion, skeleton, fps, robot)
-    source = _source_beats(traj, mocap, source_bpm, source_grid)
+    source = _source_beats(traj, mocap, source_bpm, source_grid, beats_from)
     return robot, traj, source, _target(source, spec)
+
+
+def _check_registered(kind: str, name: str, flag: str) -> None:
+    """A plugin name given on the command line must name an installed one."""
+    from . import plugins
+
+    known = plugins.get(kind)
+    if name not in known:
+        raise RetempoError(
+            f"{flag}: no {name!r} is installed (installed: {', '.join(sorted(known))})"
+        )
+
+
+plugin_options = [
+    click.option(
+        "--limit-policy",
+        metavar="NAME",
+        help="Limit policy that gives the robot's limits (see `retempo plugins`); "
+        "default the robot's own.",
+    ),
+    click.option(
+        "--keyposes",
+        "keypose_detector",
+        metavar="DETECTOR",
+        help="Keypose detector (see `retempo plugins`); default speed-minima.",
+    ),
+    click.option(
+        "--beats-from",
+        metavar="SOURCE",
+        help="Beat source that estimates the source beats from the motion "
+        "(see `retempo plugins`); default motion.",
+    ),
+]
+
+
+def _with_plugin_options(f: Any) -> Any:
+    for option in reversed(plugin_options):
+        f = option(f)
+    return f
 
 
 @main.command("scale")
@@ -832,6 +880,7 @@ def _prepare(
 )
 @policy_option
 @click.option("--levels", default=5, show_default=True, type=click.IntRange(1, 10))
+@_with_plugin_options
 def scale_cmd(
     motion: str,
     skeleton: str | None,
@@ -848,6 +897,9 @@ def scale_cmd(
     render_path: str | None,
     policy: str,
     levels: int,
+    limit_policy: str | None,
+    keypose_detector: str | None,
+    beats_from: str | None,
 ) -> None:
     """Play MOTION on ROBOT at a new tempo within its joint limits.
 
@@ -857,6 +909,10 @@ def scale_cmd(
     from .scale import scale
 
     _check_outputs(output=output, report=report_path, plot=plot_path, render=render_path)
+    if limit_policy is not None:
+        _check_registered("limit_policies", limit_policy, "--limit-policy")
+    if keypose_detector is not None:
+        _check_registered("keypose_detectors", keypose_detector, "--keyposes")
     robot, traj, source, target = _prepare(
         motion,
         skeleton,
@@ -868,13 +924,23 @@ def scale_cmd(
         source_bpm,
         source_beats,
         render_path,
+        beats_from,
     )
     written = _Written()
     return_code = 0
     try:
         with _progress.step("scaling"):
             try:
-                result = scale(traj, source, robot=robot, levels=levels, policy=policy, **target)
+                result = scale(
+                    traj,
+                    source,
+                    robot=robot,
+                    levels=levels,
+                    policy=policy,
+                    limit_policy=limit_policy,
+                    keypose_detector=keypose_detector,
+                    **target,
+                )
                 infeasible: str | None = None
             except InfeasibleError as exc:
                 if exc.result is None:

@@ -234,8 +234,11 @@ def variance_minima(
         :class:`Keyposes` with beat parameters and times on the first take's
         (or ``beats``') time axis; ``scores`` are the all-takes variance.
     """
-    if not isinstance(data, (list, tuple)) or len(data) < 2:
-        raise RetempoError("data: variance-minima needs a list of at least 2 takes")
+    if not _is_takes(data) or len(data) < 2:
+        raise RetempoError(
+            "data: variance-minima needs a list of at least 2 takes "
+            "(angles, frame_times, BeatGrid), not one motion"
+        )
     thr = finite_scalar("threshold", threshold)
     tol = finite_scalar("tolerance", tolerance)
     sep = finite_scalar("min_separation", min_separation)

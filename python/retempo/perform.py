@@ -360,6 +360,7 @@ class Performer:
             points per control period.
         loop: Repeat the take for as long as beats come (see the module
             documentation); the motion never ends, only the beats can stop.
+        limit_policy, keypose_detector: As in :func:`retempo.scale`.
     """
 
     def __init__(
@@ -382,6 +383,8 @@ class Performer:
         segments_per_beat: int = 4,
         check_oversample: int = 2,
         loop: bool = False,
+        limit_policy: str | None = None,
+        keypose_detector: str | None = None,
     ) -> None:
         for name, value in (
             ("levels", levels),
@@ -397,7 +400,15 @@ class Performer:
             raise RetempoError(f"margin: must be in (0, 1), got {margin!r}")
         if not isinstance(loop, (bool, np.bool_)):
             raise RetempoError(f"loop: expected True or False, got {loop!r}")
-        plan = resolve(trajectory, beats, speed=1.0, robot=robot, limits=limits, rate=rate)
+        plan = resolve(
+            trajectory,
+            beats,
+            speed=1.0,
+            robot=robot,
+            limits=limits,
+            rate=rate,
+            limit_policy=limit_policy,
+        )
         self._plan = plan
         self.rate: float = plan.rate
         """Control rate [Hz]."""
@@ -433,7 +444,7 @@ class Performer:
         origin = math.floor(lo + 1e-9)
         keep = (u_all >= origin - 1e-9) & (u_all <= math.ceil(hi - 1e-9) + 1e-9)
         u, q = u_all[keep], q[keep]
-        kp = keypose_beats(keyposes, plan, plan.source_columns())
+        kp = keypose_beats(keyposes, plan, plan.source_columns(), keypose_detector)
         self._period: int | None = None
         kp_h, hi_h = kp, hi
         if self.loop:

@@ -453,8 +453,8 @@ def lookup(kind: str, name: str) -> Any:
     found = _collect(kind)
     if name not in found:
         known = ", ".join(sorted(found)) or "none"
-        # Wording kept as before ("limit policie"): tests/test_limits.py matches it.
-        label = kind.replace("_", " ").rstrip("s")
+        label = kind.replace("_", " ")
+        label = label[:-3] + "y" if label.endswith("ies") else label.removesuffix("s")
         raise RetempoError(f"no {label} named {name!r} is installed (installed: {known})")
     return found[name][1]
 

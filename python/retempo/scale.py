@@ -478,6 +478,8 @@ def scale(
     oversample: int = 2,
     margin: float = 1e-6,
     segments_per_beat: int = 4,
+    limit_policy: str | None = None,
+    keypose_detector: str | None = None,
 ) -> ScaleResult:
     """Play ``trajectory`` on a new beat grid within the joint limits.
 
@@ -521,6 +523,12 @@ def scale(
         segments_per_beat: Rhythm frames per beat, each with its own layer
             weights (the paper segments by beat; quarter beats keep more
             detail where only part of a beat is too fast).
+        limit_policy: With ``robot``, the registered limit policy that gives
+            its limits (see :func:`retempo.limits_for`; ``"model"``,
+            ``"margin"``, ``"override"`` or a plugin's); default the robot's own.
+        keypose_detector: The registered keypose detector of
+            ``keyposes="auto"`` (see :func:`retempo.keyposes.methods`);
+            default ``"speed-minima"``.
     """
     if policy not in POLICIES:
         raise RetempoError(f"policy: must be one of {', '.join(POLICIES)}, got {policy!r}")
@@ -540,6 +548,7 @@ def scale(
         robot=robot,
         limits=limits,
         rate=rate,
+        limit_policy=limit_policy,
     )
     lim = plan.limits
     # The source motion of the scaled joints (re-resolving for a stretch
@@ -569,7 +578,7 @@ def scale(
     origin = math.floor(lo + 1e-9)
     keep = (u_all >= origin - 1e-9) & (u_all <= math.ceil(hi - 1e-9) + 1e-9)
     u, q = u_all[keep], q[keep]
-    kp = keypose_beats(keyposes, plan, src)
+    kp = keypose_beats(keyposes, plan, src, keypose_detector)
     w = sample_weights(u, kp, int(levels), window, sparse)
     rest = plan.held[plan.scaled_columns] if robot is not None else np.mean(q, axis=0)
     dec = decompose(
@@ -616,7 +625,13 @@ def scale(
             trial = BeatGrid(np.concatenate([[times[0]], times[0] + np.cumsum(intervals)]))
             try:
                 trial_plan = resolve(
-                    trajectory, beats, target_beats=trial, robot=robot, limits=limits, rate=rate
+                    trajectory,
+                    beats,
+                    target_beats=trial,
+                    robot=robot,
+                    limits=limits,
+                    rate=rate,
+                    limit_policy=limit_policy,
                 )
                 trial_scaled = _run_kernel(dec, lim, bounds, trial, trial_plan, opts)
             except RetempoError as err:
