@@ -117,7 +117,9 @@ def test_output_is_c2_across_segments_and_blends():
     d, traj = dance_trajectory(n_beats=10)
     lim = box_limits(d.joint_names, vel=4.0)
     result = scale(traj, d.beats, speed=1.5, limits=lim, rate=200, keyposes=d.keypose_beats)
-    assert np.ptp(result.levels) > 0  # weights really differ between segments
+    assert np.ptp(result.detail_levels) > 0  # weights really differ between segments
+    with pytest.warns(DeprecationWarning, match="detail_levels"):
+        assert np.array_equal(result.levels, result.detail_levels)
     edges = result.target_beats.to_time(result.segments.ravel())
     edges = edges[(edges > result.trajectory.times[1]) & (edges < result.trajectory.times[-2])]
     eps = 1e-7

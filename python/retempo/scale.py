@@ -48,6 +48,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -204,8 +205,10 @@ class ScaleResult:
         self.trajectory: JointTrajectory = plan.assemble(samples)
         self.weights: FloatArray = scaled.weights()
         """Layer weights, (segments, levels, joints) over the scaled joints, in [0, 1]."""
-        self.levels: FloatArray = scaled.levels()
-        """Detail level per segment and joint, (segments, joints), in [0, levels]."""
+        self.detail_levels: FloatArray = scaled.levels()
+        """Detail level per segment and joint, (segments, joints), in [0, levels]:
+        ``a`` keeps the layers below ``floor(a)`` whole and layer ``floor(a)``
+        at weight ``a - floor(a)`` (Fig. 6)."""
         self.segments: FloatArray = np.stack([boundaries[:-1], boundaries[1:]], axis=1)
         """Beat range [start, end) of each segment, (segments, 2)."""
         self.keypose_beats: FloatArray = keypose_beats
@@ -223,6 +226,17 @@ class ScaleResult:
         self.joint_names: tuple[str, ...] = plan.output_names
         self.scaled_joints: tuple[str, ...] = plan.scaled
         self.target_beats: BeatGrid = plan.target
+
+    @property
+    def levels(self) -> FloatArray:
+        """Deprecated name of :attr:`detail_levels` (it is not the number of
+        layers, which ``scale(levels=)`` sets)."""
+        warnings.warn(
+            "ScaleResult.levels is deprecated; use ScaleResult.detail_levels",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.detail_levels
 
     @property
     def pinned(self) -> np.ndarray:
