@@ -266,7 +266,14 @@ fn parse_part(
                     format!("header line '{}' after the first frame", show(head)),
                 );
             }
-            match head[1..].to_ascii_uppercase().as_str() {
+            // ": KEYWORD" (a space after the colon) names the keyword too,
+            // as `header_flags` reads it.
+            let kw = if head.len() > 1 {
+                &head[1..]
+            } else {
+                tok.next().unwrap_or("")
+            };
+            match kw.to_ascii_uppercase().as_str() {
                 "FULLY-SPECIFIED" => out.fully_specified = true,
                 "DEGREES" => out.degrees = Some(true),
                 "RADIANS" => out.degrees = Some(false),
@@ -564,6 +571,22 @@ mod split {
                 prop_assert_eq!(r.len(), a.n_frames * 3 * 4);
             }
         }
+    }
+
+    #[test]
+    fn a_space_after_the_header_colon_reads_alike_both_ways() {
+        // Found by the cargo-fuzz smoke run: ": SAMPLES-PER-SECOND" with a
+        // bad value failed in the split parse only.
+        let sk = asf::parse(ASF).unwrap();
+        let text = ": SAMPLES-PER-SECOND    \x0b'+ 0\n5 \n6\n  rx8";
+        let one = parse_part(text, &sk, 0, None, 0).unwrap_err();
+        assert_eq!(one, parse_split(text, &sk, 1).unwrap_err());
+        assert_eq!(one.line, 1);
+        let mut good = file(3);
+        good.insert_str(0, ": SAMPLES-PER-SECOND 60\n");
+        let a = parse_part(&good, &sk, 0, None, 0).unwrap();
+        assert_eq!(a.samples_per_second, Some(60.0));
+        assert_eq!(Ok(a), parse_split(&good, &sk, 1));
     }
 
     #[test]
