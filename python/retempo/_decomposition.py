@@ -225,11 +225,13 @@ def decompose(
         moved = reachable(ref_values, times, lim)
         dist = np.abs(np.diff(moved, axis=0))
         ramps = ramp(dt, lim.velocity, lim.acceleration, dist)
-        for _ in range(8):
+        for attempt in range(8):
             ref = _reference(hier, kr, moved, rest, lim, sub, ramps)
             over = _move_excess(ref, kr, times, lim)
             bad = over > 1.0
-            if not bad.any():
+            # The last attempt keeps its reference: the postures it reaches
+            # are the ones reported as held.
+            if not bad.any() or attempt == 7:
                 break
             # A ramp sharper than the knots can follow overshoots: soften it
             # where the move still fits, else shorten the move.
