@@ -463,7 +463,7 @@ class Performer:
         # as the source tempo allows (faster beats degrade as they come).
         kp_t = np.asarray(plan.source.to_time(kp_h), dtype=float) if kp_h.size else None
         dec = decompose(u, q, kp_h, int(levels), origin, w, rest, lim, keypose_times=kp_t)
-        self._hier = hier = dec.hierarchy
+        hier = dec.hierarchy
         self._ref, self._ref_origin, self._ref_spacing = (
             dec.reference,
             dec.reference_origin,
