@@ -809,28 +809,6 @@ fn combine<const ODD: bool>(
     }
 }
 
-/// The quintic blending function of Eq. 17, `alpha(x) = -6x^5 + 15x^4 - 10x^3 + 1`,
-/// or its `nu`-th derivative. It is 1 before 0 and 0 after 1, so it is C2 on the
-/// whole line.
-pub fn quintic_alpha(x: f64, nu: u32) -> f64 {
-    if x <= 0.0 {
-        return if nu == 0 { 1.0 } else { 0.0 };
-    }
-    if x >= 1.0 {
-        return 0.0;
-    }
-    let x2 = x * x;
-    match nu {
-        0 => 1.0 + x2 * x * (-10.0 + x * (15.0 - 6.0 * x)),
-        1 => x2 * (-30.0 + x * (60.0 - 30.0 * x)),
-        2 => x * (-60.0 + x * (180.0 - 120.0 * x)),
-        3 => -60.0 + x * (360.0 - 360.0 * x),
-        4 => 360.0 - 720.0 * x,
-        5 => -720.0,
-        _ => 0.0,
-    }
-}
-
 #[cfg(test)]
 mod tests {
 
@@ -932,16 +910,5 @@ mod tests {
         assert!(matches!(err, CoreError::OutOfDomain { index: 2, .. }));
         let err = evaluate(&grid, &[0.0; 5], 1, &[f64::NAN, 1.0, 2.0], 0, &mut out).unwrap_err();
         assert!(matches!(err, CoreError::NotFinite { index: 0, .. }));
-    }
-
-    #[test]
-    fn alpha_end_conditions() {
-        assert_eq!(quintic_alpha(0.0, 0), 1.0);
-        assert_eq!(quintic_alpha(1.0, 0), 0.0);
-        for nu in 1..=2 {
-            assert!(quintic_alpha(1e-12, nu).abs() < 1e-9);
-            assert!(quintic_alpha(1.0 - 1e-12, nu).abs() < 1e-9);
-        }
-        assert!((quintic_alpha(0.5, 0) - 0.5).abs() < 1e-15);
     }
 }

@@ -6,18 +6,21 @@
 //! Sound Feedback System of a Dancing Humanoid Robot".
 
 mod banded;
+pub mod blend;
 pub mod bspline;
-pub mod check;
 pub mod error;
 pub mod fit;
+pub mod limits;
 pub mod mocap;
 pub mod par;
 pub mod pool;
 pub mod scale;
 pub mod warp;
 
-pub use bspline::{basis, evaluate, evaluate_add, quintic_alpha, refine, segment_energy, Grid};
+pub use blend::quintic_alpha;
+pub use bspline::{basis, evaluate, evaluate_add, refine, segment_energy, Grid};
 pub use error::{CoreError, Result};
 pub use fit::{fit, fit_hierarchy, fit_values, Samples};
-pub use scale::{scale, Curve, LimitKind, Limits, Options, Scaled, Status, Violation};
+pub use limits::{LimitKind, Limits, Violation};
+pub use scale::{scale, Curve, Options, Scaled, Status};
 pub use warp::TimeWarp;

@@ -6,7 +6,8 @@ use numpy::{
 };
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use retempo_core::scale::{self, Curve, Limits, Options, Scaled, Status};
+use retempo_core::limits::Limits;
+use retempo_core::scale::{self, Curve, Options, Scaled, Status};
 use retempo_core::{Grid, TimeWarp};
 
 use crate::{pooled, slice as contiguous, slice2 as contiguous2, to_py, RetempoError};
@@ -353,7 +354,7 @@ fn blend_within<'py>(
     let (ga, gb) = (rows("a", &a, n, joints)?, rows("b", &b, n, joints)?);
     let lim = limits(&lower, &upper, &velocity, acceleration.as_ref())?;
     let tt = contiguous("t", &t)?;
-    py.detach(|| retempo_core::check::blend_within(tt, t0, d, &ga, &gb, joints, &lim))
+    py.detach(|| retempo_core::blend::blend_within(tt, t0, d, &ga, &gb, joints, &lim))
         .map_err(to_py)
 }
 

@@ -1,5 +1,6 @@
-//! Limit checks of sampled trajectories in continuous time, for the online
-//! performer's transitions between plans.
+//! The C2 quintic blend of Eq. 17, and the limit check of a blend between
+//! two sampled trajectories in continuous time (the online performer's
+//! transitions between plans).
 //!
 //! A transition from piece `A` to piece `B` over `[t0, t0 + d]` is the C2
 //! blend `A + alpha(x) (B - A)`, `x = (t - t0) / d`, with the quintic `alpha`
@@ -10,8 +11,30 @@
 //! neighbours).
 
 use crate::error::{check_finite, check_len, invalid, Result};
-use crate::scale::Limits;
+use crate::limits::Limits;
 use multiversion::multiversion;
+
+/// The quintic blending function of Eq. 17, `alpha(x) = -6x^5 + 15x^4 - 10x^3 + 1`,
+/// or its `nu`-th derivative. It is 1 before 0 and 0 after 1, so it is C2 on the
+/// whole line.
+pub fn quintic_alpha(x: f64, nu: u32) -> f64 {
+    if x <= 0.0 {
+        return if nu == 0 { 1.0 } else { 0.0 };
+    }
+    if x >= 1.0 {
+        return 0.0;
+    }
+    let x2 = x * x;
+    match nu {
+        0 => 1.0 + x2 * x * (-10.0 + x * (15.0 - 6.0 * x)),
+        1 => x2 * (-30.0 + x * (60.0 - 30.0 * x)),
+        2 => x * (-60.0 + x * (180.0 - 120.0 * x)),
+        3 => -60.0 + x * (360.0 - 360.0 * x),
+        4 => 360.0 - 720.0 * x,
+        5 => -720.0,
+        _ => 0.0,
+    }
+}
 
 /// Relative allowance on the velocity and acceleration limits (round-off).
 const RELATIVE: f64 = 1e-9;
@@ -57,21 +80,12 @@ pub fn blend_within(
             check_len(name, x.len(), n * joints)?;
         }
     }
-    for (name, l) in [
-        ("lower", limits.lower),
-        ("upper", limits.upper),
-        ("velocity", limits.velocity),
-    ] {
-        check_len(name, l.len(), joints)?;
-    }
+    limits.validate(joints)?;
     let acc = if orders == 3 {
         limits.acceleration
     } else {
         None
     };
-    if let Some(x) = acc {
-        check_len("acceleration", x.len(), joints)?;
-    }
     if n == 0 {
         return Ok(true);
     }
@@ -80,9 +94,10 @@ pub fn blend_within(
     for m in 0..if acc.is_some() { 3 } else { 2 } {
         for (i, &ti) in t.iter().enumerate() {
             let x = ((ti - t0) / d).clamp(0.0, 1.0);
-            let a0 = x * x * x * (10.0 - 15.0 * x + 6.0 * x * x);
-            let a1 = 30.0 * x * x * (1.0 - x) * (1.0 - x);
-            let a2 = 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x);
+            // The transition rises from A to B: 1 - alpha.
+            let a0 = 1.0 - quintic_alpha(x, 0);
+            let a1 = -quintic_alpha(x, 1);
+            let a2 = -quintic_alpha(x, 2);
             let r = i * joints..(i + 1) * joints;
             let out = &mut g[r.clone()];
             let (p0, q0) = (&a[0][r.clone()], &b[0][r.clone()]);
@@ -245,5 +260,16 @@ mod tests {
         assert!(blend_within(&t, 0.0, 0.0, &[&x, &x], &[&x, &x], 1, &l).is_err());
         assert!(blend_within(&t, 0.0, 1.0, &[&x[..2], &x], &[&x, &x], 1, &l).is_err());
         assert!(blend_within(&t, 0.0, 1.0, &[&x, &x], &[&x, &x], 1, &l).unwrap());
+    }
+
+    #[test]
+    fn alpha_end_conditions() {
+        assert_eq!(quintic_alpha(0.0, 0), 1.0);
+        assert_eq!(quintic_alpha(1.0, 0), 0.0);
+        for nu in 1..=2 {
+            assert!(quintic_alpha(1e-12, nu).abs() < 1e-9);
+            assert!(quintic_alpha(1.0 - 1e-12, nu).abs() < 1e-9);
+        }
+        assert!((quintic_alpha(0.5, 0) - 0.5).abs() < 1e-15);
     }
 }
