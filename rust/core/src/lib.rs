@@ -7,7 +7,6 @@
 
 mod banded;
 pub mod blend;
-pub mod bspline;
 pub mod error;
 pub mod fit;
 pub mod limits;
@@ -15,12 +14,13 @@ pub mod mocap;
 pub mod par;
 pub mod pool;
 pub mod scale;
+pub mod spline;
 pub mod warp;
 
 pub use blend::quintic_alpha;
-pub use bspline::{basis, evaluate, evaluate_add, refine, segment_energy, Grid};
 pub use error::{CoreError, Result};
 pub use fit::{fit, fit_hierarchy, fit_values, Samples};
 pub use limits::{LimitKind, Limits, Violation};
 pub use scale::{scale, Curve, Options, Scaled, Status};
+pub use spline::{basis, evaluate, evaluate_add, refine, segment_energy, Grid};
 pub use warp::TimeWarp;

@@ -42,7 +42,7 @@
 //! ```
 
 use rayon::prelude::*;
-use retempo_core::bspline::{evaluate, refine};
+use retempo_core::spline::{evaluate, refine};
 use retempo_core::{
     fit_hierarchy, scale, Curve, Grid, LimitKind, Limits, Options, Samples, Scaled, Status,
     TimeWarp,

@@ -169,7 +169,7 @@ fn evaluate_hierarchy<'py>(
     }
     let Some(out) = out else {
         let mut buf = core::pool::take_any(uu.len() * ch);
-        py.detach(|| core::bspline::evaluate_layers(&grids[0], &coefs, ch, uu, nu, w, &mut buf))
+        py.detach(|| core::spline::evaluate_layers(&grids[0], &coefs, ch, uu, nu, w, &mut buf))
             .map_err(to_py)?;
         return pooled(py, buf, uu.len(), ch);
     };
@@ -185,7 +185,7 @@ fn evaluate_hierarchy<'py>(
         let o = rw
             .as_slice_mut()
             .map_err(|_| RetempoError::new_err("out: must be C-contiguous"))?;
-        py.detach(|| core::bspline::evaluate_layers(&grids[0], &coefs, ch, uu, nu, w, o))
+        py.detach(|| core::spline::evaluate_layers(&grids[0], &coefs, ch, uu, nu, w, o))
             .map_err(to_py)?;
     }
     Ok(out)

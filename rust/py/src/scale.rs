@@ -314,7 +314,7 @@ fn scale_layers<'py>(
 
 /// Whether the quintic transition from piece `a` to piece `b` over
 /// `[t0, t0 + d]`, given both pieces' derivatives on the uniform grid `t`,
-/// keeps the limits in continuous time (`retempo_core::check`).
+/// keeps the limits in continuous time (`retempo_core::blend`).
 #[pyfunction]
 #[pyo3(signature = (t, t0, d, a, b, lower, upper, velocity, acceleration=None))]
 #[allow(clippy::too_many_arguments)]

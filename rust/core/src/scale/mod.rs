@@ -91,8 +91,8 @@
 //! `bench_three_minute_dance` test).
 
 use crate::blend::quintic_alpha;
-use crate::bspline::{basis, refine_raw, Grid};
 use crate::error::{check_finite, check_len, invalid, CoreError, Result};
+use crate::spline::{basis, refine_raw, Grid};
 use crate::warp::TimeWarp;
 use std::sync::atomic::{AtomicBool, Ordering};
 

@@ -1,8 +1,8 @@
 //! Unit tests of the scaling kernel.
 
 use super::*;
-use crate::bspline::evaluate;
 use crate::fit::{fit_hierarchy, Samples};
+use crate::spline::evaluate;
 
 struct Setup {
     grids: Vec<Grid>,

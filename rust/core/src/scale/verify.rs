@@ -19,7 +19,7 @@
 //! [`TOL`] (or, where the work cap is hit, replaced by a sound upper bound).
 
 use super::{Baked, LimitKind, Limits, Mix, Model, Violation};
-use crate::bspline::Grid;
+use crate::spline::Grid;
 use crate::warp::TimeWarp;
 
 /// Relative precision of the maxima (a few times the round-off of the
@@ -937,7 +937,7 @@ mod tests {
         let c = [0.3, -0.2, 1.1, 0.5];
         let p = cubic(c);
         for t in [0.0, 0.2, 0.7, 1.0] {
-            let b = crate::bspline::basis(t, 0);
+            let b = crate::spline::basis(t, 0);
             let v: f64 = (0..4).map(|k| b[k] * c[k]).sum();
             assert!((p.eval(t) - v).abs() < 1e-15);
         }
