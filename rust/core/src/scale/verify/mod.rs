@@ -22,6 +22,10 @@ use super::{Baked, LimitKind, Limits, Mix, Model, Violation};
 use crate::spline::Grid;
 use crate::warp::TimeWarp;
 
+mod poly;
+
+use poly::*;
+
 /// Relative precision of the maxima (a few times the round-off of the
 /// enclosures, which stops the refinement from closing any further).
 const TOL: f64 = 2e-13;
@@ -30,165 +34,6 @@ pub const FEASIBLE_TOL: f64 = 1e-12;
 /// Sub-intervals examined per (interval, joint, quantity) before the
 /// enclosure is taken as the maximum (a sound upper bound).
 const WORK_CAP: usize = 2048;
-/// Coefficient slots: degree at most 8.
-const N: usize = 9;
-
-const BINOM: [[f64; N]; N] = binomials();
-/// `TO_BERNSTEIN[d][i][k] = C(i, k) / C(d, k)`: power to Bernstein coefficients.
-const TO_BERNSTEIN: [[[f64; N]; N]; N] = to_bernstein();
-
-const fn to_bernstein() -> [[[f64; N]; N]; N] {
-    let mut t = [[[0.0; N]; N]; N];
-    let mut d = 0;
-    while d < N {
-        let mut i = 0;
-        while i <= d {
-            let mut k = 0;
-            while k <= i {
-                t[d][i][k] = BINOM[i][k] / BINOM[d][k];
-                k += 1;
-            }
-            i += 1;
-        }
-        d += 1;
-    }
-    t
-}
-
-const fn binomials() -> [[f64; N]; N] {
-    let mut b = [[0.0; N]; N];
-    let mut n = 0;
-    while n < N {
-        b[n][0] = 1.0;
-        let mut k = 1;
-        while k <= n {
-            b[n][k] = b[n - 1][k - 1] + if k < n { b[n - 1][k] } else { 0.0 };
-            k += 1;
-        }
-        n += 1;
-    }
-    b
-}
-
-/// A polynomial `sum_k c[k] x^k` of degree `d` (at most 8).
-#[derive(Debug, Clone, Copy)]
-struct Poly {
-    c: [f64; N],
-    d: usize,
-}
-
-impl Poly {
-    fn new(c: &[f64]) -> Self {
-        let mut p = Self { c: [0.0; N], d: 0 };
-        p.c[..c.len()].copy_from_slice(c);
-        p.d = c.len().saturating_sub(1);
-        p
-    }
-
-    #[inline]
-    fn eval(&self, x: f64) -> f64 {
-        let mut v = self.c[self.d];
-        for k in (0..self.d).rev() {
-            v = v * x + self.c[k];
-        }
-        v
-    }
-
-    fn deriv(&self) -> Self {
-        let mut p = Self {
-            c: [0.0; N],
-            d: self.d.saturating_sub(1),
-        };
-        for k in 1..=self.d {
-            p.c[k - 1] = k as f64 * self.c[k];
-        }
-        p
-    }
-
-    fn mul(&self, o: &Self) -> Self {
-        let mut p = Self {
-            c: [0.0; N],
-            d: self.d + o.d,
-        };
-        debug_assert!(p.d < N);
-        for i in 0..=self.d {
-            for j in 0..=o.d {
-                p.c[i + j] += self.c[i] * o.c[j];
-            }
-        }
-        p
-    }
-
-    fn axpy(&mut self, a: f64, o: &Self) {
-        self.d = self.d.max(o.d);
-        for k in 0..=o.d {
-            self.c[k] += a * o.c[k];
-        }
-    }
-
-    /// `p(a + b x)`.
-    fn compose_linear(&self, a: f64, b: f64) -> Self {
-        // The whole knot interval, to round-off: the value changes by far
-        // less than the verification's tolerance.
-        if a.abs() <= 1e-15 && (b - 1.0).abs() <= 1e-15 {
-            return *self;
-        }
-        // Horner with the linear factor: r = r (a + b x) + c_k.
-        let mut r = Self { c: [0.0; N], d: 0 };
-        r.c[0] = self.c[self.d];
-        for k in (0..self.d).rev() {
-            let mut next = [0.0; N];
-            for i in 0..=r.d {
-                next[i] += a * r.c[i];
-                next[i + 1] += b * r.c[i];
-            }
-            next[0] += self.c[k];
-            r.c = next;
-            r.d += 1;
-        }
-        r.d = self.d;
-        r
-    }
-
-    /// Enclosure `[min, max]` of the values on `[0, 1]`: the hull of the
-    /// Bernstein coefficients.
-    fn hull(&self) -> (f64, f64) {
-        let d = self.d;
-        let t = &TO_BERNSTEIN[d];
-        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-        for (i, row) in t.iter().enumerate().take(d + 1) {
-            let b: f64 = row[..=i].iter().zip(&self.c).map(|(w, c)| w * c).sum();
-            lo = lo.min(b);
-            hi = hi.max(b);
-        }
-        // The conversion's round-off, relative to the coefficients' size.
-        let size: f64 = self.c[..=d].iter().map(|x| x.abs()).sum();
-        let e = 1e-15 * size;
-        (lo - e, hi + e)
-    }
-
-    /// Enclosure of the values on `[x0, x1]`.
-    fn hull_on(&self, x0: f64, x1: f64) -> (f64, f64) {
-        if x0 == 0.0 && x1 == 1.0 {
-            self.hull()
-        } else {
-            self.compose_linear(x0, x1 - x0).hull()
-        }
-    }
-}
-
-/// The uniform cubic B-spline piece over control values `c` as a polynomial
-/// in the local knot parameter `t` in [0, 1].
-fn cubic(c: [f64; 4]) -> Poly {
-    let s = 1.0 / 6.0;
-    Poly::new(&[
-        (c[0] + 4.0 * c[1] + c[2]) * s,
-        (-3.0 * c[0] + 3.0 * c[2]) * s,
-        (3.0 * c[0] - 6.0 * c[1] + 3.0 * c[2]) * s,
-        (-c[0] + 3.0 * c[1] - 3.0 * c[2] + c[3]) * s,
-    ])
-}
-
 /// The warp over one elementary interval.
 #[derive(Debug, Clone, Copy)]
 #[allow(clippy::large_enum_variant)] // one per interval, copied rarely
@@ -278,31 +123,6 @@ const NO_RATES: Rates = Rates {
     u2: (0.0, 0.0),
     u3: (0.0, 0.0),
 };
-
-fn iadd((a, b): (f64, f64), (c, d): (f64, f64)) -> (f64, f64) {
-    (a + c, b + d)
-}
-
-fn iscale((a, b): (f64, f64), s: f64) -> (f64, f64) {
-    if s >= 0.0 {
-        (a * s, b * s)
-    } else {
-        (b * s, a * s)
-    }
-}
-
-fn mag((a, b): (f64, f64)) -> f64 {
-    a.abs().max(b.abs())
-}
-
-/// The product of two intervals.
-fn imul((a, b): (f64, f64), (c, d): (f64, f64)) -> (f64, f64) {
-    let p = [a * c, a * d, b * c, b * d];
-    (
-        p.iter().fold(f64::INFINITY, |m, &x| m.min(x)),
-        p.iter().fold(f64::NEG_INFINITY, |m, &x| m.max(x)),
-    )
-}
 
 /// Which quantity of a joint is maximised.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -910,36 +730,4 @@ pub(super) fn u_derivatives_at(model: &Model, baked: &Baked, u: f64) -> Vec<[f64
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn polynomial_helpers_agree_with_direct_evaluation() {
-        let p = Poly::new(&[0.3, -1.2, 2.5, 0.7, -0.4]);
-        let q = p.compose_linear(0.25, 0.5);
-        for x in [0.0, 0.1, 0.5, 0.9, 1.0] {
-            assert!((q.eval(x) - p.eval(0.25 + 0.5 * x)).abs() < 1e-14);
-        }
-        let (lo, hi) = p.hull();
-        for k in 0..=1000 {
-            let v = p.eval(k as f64 / 1000.0);
-            assert!(v >= lo && v <= hi);
-        }
-        let m = p.mul(&Poly::new(&[1.0, 2.0]));
-        assert!((m.eval(0.3) - p.eval(0.3) * 1.6).abs() < 1e-14);
-        assert!(
-            (p.deriv().eval(0.3) - (-1.2 + 5.0 * 0.3 + 2.1 * 0.09 - 1.6 * 0.027)).abs() < 1e-14
-        );
-    }
-
-    #[test]
-    fn cubic_matches_the_basis() {
-        let c = [0.3, -0.2, 1.1, 0.5];
-        let p = cubic(c);
-        for t in [0.0, 0.2, 0.7, 1.0] {
-            let b = crate::spline::basis(t, 0);
-            let v: f64 = (0..4).map(|k| b[k] * c[k]).sum();
-            assert!((p.eval(t) - v).abs() < 1e-15);
-        }
-    }
-}
+mod tests;
