@@ -125,6 +125,7 @@ mod model;
 mod pass;
 mod points;
 mod result;
+mod sweeps;
 mod validate;
 
 use crate::limits::KINDS;
@@ -135,6 +136,7 @@ use lanes::*;
 use model::*;
 use points::*;
 pub use result::Scaled;
+use sweeps::*;
 use validate::*;
 
 /// Safety factor on the between-check-points overshoot bound.
@@ -254,6 +256,103 @@ fn search(
     warp: &TimeWarp,
     options: &Options,
 ) -> Result<Scaled> {
+    let model = build_model(layers, reference, joints, limits, boundaries, warp, options)?;
+    let pts = build_points(&model, options)?;
+    check_segment_sizes(&model, &pts)?;
+    let acc = limits.acceleration;
+    let orders = if acc.is_some_and(|a| a.iter().any(|v| v.is_finite())) {
+        3
+    } else {
+        2
+    };
+    let bounds_at = |shrink: f64| -> Vec<Bounds> {
+        (0..joints)
+            .map(|j| {
+                Bounds::new(
+                    limits.lower[j],
+                    limits.upper[j],
+                    limits.velocity[j],
+                    acc.map_or(f64::INFINITY, |a| a[j]),
+                    shrink,
+                )
+            })
+            .collect()
+    };
+    let fine = Fine::new(&model);
+    let eng = Engine {
+        model: &model,
+        fine: &fine,
+        fail_fast: options.fail_fast,
+        pts: &pts,
+        orders,
+        search: bounds_at(options.margin),
+        search_lanes: LaneBounds::new(&bounds_at(options.margin)),
+        detect: bounds_at(0.5 * options.margin),
+        detect_lanes: LaneBounds::new(&bounds_at(0.5 * options.margin)),
+        raw_lanes: LaneBounds::new(&bounds_at(0.0)),
+        pos_e: position_overshoot(&model, &pts),
+    };
+    let s_n = model.n_segments();
+    let mut levels = vec![0.0; s_n * joints];
+    let mut status = vec![Status::Ok; s_n * joints];
+
+    // Pass 0: constant weights over each extended range, segments in parallel
+    // in the calling thread's pool ([`crate::par`]): it starts at once, and a
+    // helper that wakes late (the performer's short windows find them
+    // asleep) takes whatever pieces are left.
+    crate::par::enter();
+    let piece = s_n.div_ceil(4 * rayon::current_num_threads()).max(4);
+    let stop = AtomicBool::new(false);
+    {
+        use rayon::prelude::*;
+        levels
+            .par_chunks_mut(piece * joints)
+            .zip(status.par_chunks_mut(piece * joints))
+            .enumerate()
+            .for_each(|(c, (lv, st))| eng.pass0(c * piece, lv, st, &stop));
+    }
+    if options.fail_fast && stop.load(Ordering::Relaxed) {
+        let baked = Baked::new(&model, &fine, &levels);
+        drop(eng);
+        return Ok(Scaled {
+            model,
+            baked,
+            levels,
+            status,
+            iterations: 0,
+            check_points: pts.tau.len(),
+            verification: None,
+        });
+    }
+
+    let mut baked = Baked::new(&model, &fine, &levels);
+    let (iterations, settled) = blend_sweeps(&eng, &mut levels, &status, &mut baked, options);
+    if !settled {
+        final_check(&eng, &baked, &mut status);
+    }
+
+    drop(eng);
+    Ok(Scaled {
+        model,
+        baked,
+        levels,
+        status,
+        iterations,
+        check_points: pts.tau.len(),
+        verification: None,
+    })
+}
+
+/// The validated inputs as a [`Model`] (the blend no longer than a segment).
+fn build_model(
+    layers: &[Curve],
+    reference: &Curve,
+    joints: usize,
+    limits: &Limits,
+    boundaries: &[f64],
+    warp: &TimeWarp,
+    options: &Options,
+) -> Result<Model> {
     if joints == 0 {
         return Err(invalid("joints", "must be >= 1"));
     }
@@ -321,7 +420,12 @@ fn search(
             hi,
         });
     }
-    let pts = build_points(&model, options)?;
+    Ok(model)
+}
+
+/// Refuses segments whose check points would exceed the memory guard.
+fn check_segment_sizes(model: &Model, pts: &Points) -> Result<()> {
+    let joints = model.joints;
     let per_point = (model.n_layers() + 1) * 3 * joints;
     for s in 0..model.n_segments() {
         let b = &model.bounds;
@@ -339,304 +443,7 @@ fn search(
             ));
         }
     }
-    let acc = limits.acceleration;
-    let orders = if acc.is_some_and(|a| a.iter().any(|v| v.is_finite())) {
-        3
-    } else {
-        2
-    };
-    let bounds_at = |shrink: f64| -> Vec<Bounds> {
-        (0..joints)
-            .map(|j| {
-                Bounds::new(
-                    limits.lower[j],
-                    limits.upper[j],
-                    limits.velocity[j],
-                    acc.map_or(f64::INFINITY, |a| a[j]),
-                    shrink,
-                )
-            })
-            .collect()
-    };
-    let fine = Fine::new(&model);
-    let eng = Engine {
-        model: &model,
-        fine: &fine,
-        fail_fast: options.fail_fast,
-        pts: &pts,
-        orders,
-        search: bounds_at(options.margin),
-        search_lanes: LaneBounds::new(&bounds_at(options.margin)),
-        detect: bounds_at(0.5 * options.margin),
-        detect_lanes: LaneBounds::new(&bounds_at(0.5 * options.margin)),
-        raw_lanes: LaneBounds::new(&bounds_at(0.0)),
-        pos_e: position_overshoot(&model, &pts),
-    };
-    let s_n = model.n_segments();
-    let mut levels = vec![0.0; s_n * joints];
-    let mut status = vec![Status::Ok; s_n * joints];
-    let mut d = SegData::new();
-    let mut lanes = Lanes {
-        mask: Vec::new(),
-        want: Vec::new(),
-        caps: Vec::new(),
-        found: Vec::new(),
-    };
-    let mut sc = Scratch::new(&eng);
-    let mut worst_found: Vec<Option<(Violation, f64)>> = vec![None; s_n * joints];
-
-    // Pass 0: constant weights over each extended range, segments in parallel
-    // in the calling thread's pool ([`crate::par`]): it starts at once, and a
-    // helper that wakes late (the performer's short windows find them
-    // asleep) takes whatever pieces are left.
-    crate::par::enter();
-    let piece = s_n.div_ceil(4 * rayon::current_num_threads()).max(4);
-    let stop = AtomicBool::new(false);
-    {
-        use rayon::prelude::*;
-        levels
-            .par_chunks_mut(piece * joints)
-            .zip(status.par_chunks_mut(piece * joints))
-            .enumerate()
-            .for_each(|(c, (lv, st))| eng.pass0(c * piece, lv, st, &stop));
-    }
-    if options.fail_fast && stop.load(Ordering::Relaxed) {
-        let baked = Baked::new(&model, &fine, &levels);
-        drop(eng);
-        return Ok(Scaled {
-            model,
-            baked,
-            levels,
-            status,
-            iterations: 0,
-            check_points: pts.tau.len(),
-            verification: None,
-        });
-    }
-
-    // Blend iterations: check every blend zone whose levels differ on the
-    // final trajectory; the larger level owns a violation and is searched
-    // again with its neighbours fixed.
-    let mut baked = Baked::new(&model, &fine, &levels);
-    let infeasible =
-        |st: &[Status], s: usize, j: usize| matches!(st[s * joints + j], Status::Infeasible(_));
-    let mut dirty: Vec<bool> = (0..=s_n)
-        .map(|i| {
-            i > 0
-                && i < s_n
-                && (0..joints).any(|j| levels[(i - 1) * joints + j] != levels[i * joints + j])
-        })
-        .collect();
-    // (segment, joint) whose level was set without a search of its whole range.
-    let mut unverified = vec![false; s_n * joints];
-    let mut todo = vec![false; s_n * joints];
-    let mut g = Vec::new();
-    let mut iterations = 0;
-    let mut converged = false;
-    let mut stuck = false;
-    while iterations < options.max_iterations {
-        if !dirty.iter().any(|&x| x) && !unverified.iter().any(|&x| x) {
-            converged = true;
-            break;
-        }
-        iterations += 1;
-        todo.copy_from_slice(&unverified);
-        let zones: Vec<usize> = (1..s_n).filter(|&i| dirty[i]).collect();
-        zones.iter().for_each(|&i| dirty[i] = false);
-        // The zones only read the levels, so they are checked in parallel
-        // (the first sweep checks nearly all of them); each marks the
-        // (segment, joint) pairs that own a violation.
-        let check = |i: usize, sc: &mut Scratch, g: &mut Vec<f64>, marks: &mut Vec<usize>| {
-            let (p0, p1) = eng.zone(i);
-            eng.direct(&baked, p0, p1, sc, g);
-            eng.violations(
-                g,
-                p0,
-                p1,
-                &eng.detect_lanes,
-                #[inline(always)]
-                |p, j| infeasible(&status, pts.owner[p] as usize, j),
-                #[inline(always)]
-                |p, j, _, _, _, _| {
-                    let (la, lb) = (levels[(i - 1) * joints + j], levels[i * joints + j]);
-                    let h = if la > lb {
-                        i - 1
-                    } else if lb > la {
-                        i
-                    } else {
-                        pts.owner[p] as usize
-                    };
-                    marks.push(h * joints + j);
-                },
-            );
-        };
-        let marks: Vec<usize> = if zones.len() >= 32 {
-            use rayon::prelude::*;
-            zones
-                .par_iter()
-                .map_init(
-                    || (Scratch::new(&eng), Vec::new()),
-                    |(sc, g), &i| {
-                        let mut m = Vec::new();
-                        check(i, sc, g, &mut m);
-                        m
-                    },
-                )
-                .flatten_iter()
-                .collect()
-        } else {
-            let mut m = Vec::new();
-            for &i in &zones {
-                check(i, &mut sc, &mut g, &mut m);
-            }
-            m
-        };
-        marks.into_iter().for_each(|k| todo[k] = true);
-        for s in 0..s_n {
-            if !(0..joints).any(|j| todo[s * joints + j] && !infeasible(&status, s, j)) {
-                continue;
-            }
-            let cols: Vec<usize> = (0..joints)
-                .filter(|&j| todo[s * joints + j] && !infeasible(&status, s, j))
-                .collect();
-            let lv = &levels;
-            let st = &status;
-            let mut prepare = |e: &Engine, d: &SegData, ln: &mut Lanes| {
-                let w = cols.len();
-                ln.mask.clear();
-                for q in 0..d.n {
-                    let own = pts.owner[d.p0 + q] as usize;
-                    for &j in &cols {
-                        let a = lv[s * joints + j];
-                        let responsible = match d.side[q] {
-                            0 => true,
-                            1 => s == 0 || lv[(s - 1) * joints + j] <= a,
-                            2 => s + 1 == s_n || lv[(s + 1) * joints + j] <= a,
-                            _ => false,
-                        };
-                        ln.mask.push(responsible && !infeasible(st, own, j));
-                    }
-                }
-                ln.want.clear();
-                ln.caps.clear();
-                ln.found.clear();
-                ln.found.resize(w, None);
-                for (l, &j) in cols.iter().enumerate() {
-                    let a = lv[s * joints + j];
-                    let bad = e.worst(d, l, a, &e.detect[j], &ln.mask).is_some();
-                    ln.want.push(bad);
-                    ln.caps.push(a);
-                }
-            };
-            eng.rebuild_search(s, lv, &cols, &mut d, &mut sc, &mut prepare, &mut lanes);
-            for &j in &cols {
-                unverified[s * joints + j] = false;
-            }
-            if !lanes.want.iter().any(|&x| x) {
-                continue;
-            }
-            let mut changed = false;
-            for (l, &j) in cols.iter().enumerate() {
-                if !lanes.want[l] {
-                    continue;
-                }
-                let a = levels[s * joints + j];
-                let next = match lanes.found[l] {
-                    Some(x) => x,
-                    None => {
-                        // Equal levels remove the blend; check that next round.
-                        let left = (s > 0).then(|| levels[(s - 1) * joints + j]);
-                        let right = (s + 1 < s_n).then(|| levels[(s + 1) * joints + j]);
-                        let mut lower = [left, right]
-                            .into_iter()
-                            .flatten()
-                            .filter(|&x| x <= a)
-                            .fold(a, f64::min);
-                        if lower >= a {
-                            // Already at the lowest neighbour: fall back to the
-                            // reference, which pass 0 found feasible here, and
-                            // leave the zones to the (now larger) neighbours.
-                            lower = 0.0;
-                        }
-                        unverified[s * joints + j] = lower < a;
-                        // Nothing left to lower: the final check reports it.
-                        stuck |= lower >= a;
-                        lower
-                    }
-                };
-                if next < a {
-                    levels[s * joints + j] = next;
-                    changed = true;
-                }
-            }
-            if changed {
-                baked.bake(&model, &fine, &levels, s);
-                if s > 0 {
-                    dirty[s] = true;
-                }
-                if s + 1 < s_n {
-                    dirty[s + 1] = true;
-                }
-            }
-        }
-    }
-
-    // Unless the iterations settled (every zone and range then passed its
-    // last check), verify the final trajectory at every check point.
-    if !converged || stuck {
-        let n = pts.tau.len();
-        let step = 4096;
-        let mut p0 = 0;
-        while p0 < n {
-            let p1 = (p0 + step).min(n);
-            eng.direct(&baked, p0, p1, &mut sc, &mut g);
-            eng.violations(
-                &g,
-                p0,
-                p1,
-                &eng.raw_lanes,
-                #[inline(always)]
-                |p, j| infeasible(&status, pts.owner[p] as usize, j),
-                |p, j, m, value, limit, excess| {
-                    let s = pts.owner[p] as usize;
-                    let v = Violation {
-                        kind: KINDS[m],
-                        time: pts.tau[p],
-                        beat: pts.u[p],
-                        value,
-                        estimate: if limit == eng.raw_lanes.hi[m * joints + j] {
-                            limit + excess
-                        } else {
-                            limit - excess
-                        },
-                        limit,
-                        in_blend: matches!(model.mix_at(pts.u[p]), Mix::Blend { .. }),
-                    };
-                    worst_found[s * joints + j] = match worst_found[s * joints + j] {
-                        Some((w, e)) if (w.kind as usize, -e) <= (m, -excess) => Some((w, e)),
-                        _ => Some((v, excess)),
-                    };
-                },
-            );
-            p0 = p1;
-        }
-        for (st, w) in status.iter_mut().zip(&worst_found) {
-            if let (Status::Ok, Some((v, _))) = (*st, w) {
-                *st = Status::Infeasible(*v);
-            }
-        }
-    }
-
-    drop(eng);
-    Ok(Scaled {
-        model,
-        baked,
-        levels,
-        status,
-        iterations,
-        check_points: pts.tau.len(),
-        verification: None,
-    })
+    Ok(())
 }
 
 #[cfg(test)]
