@@ -11,7 +11,28 @@ __all__ = ["InfeasibleError", "RetempoError", "RetempoWarning"]
 
 
 class RetempoError(ValueError):
-    """Invalid input: the message names the argument, file, line, joint or beat."""
+    """Invalid input: the message names the argument, file, line, joint or beat.
+
+    The same facts are attributes, for programs that handle the error: ``arg``
+    (the argument, such as ``"tau"`` or ``"skeleton"``), ``index`` (the first
+    offending element or row), ``file`` and ``line`` (1-based); each is None
+    where it does not apply or is unknown.
+    """
+
+    def __init__(
+        self,
+        message: str = "",
+        *,
+        arg: str | None = None,
+        index: int | None = None,
+        file: str | None = None,
+        line: int | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.arg = arg
+        self.index = index
+        self.file = file
+        self.line = line
 
 
 class InfeasibleError(RetempoError):

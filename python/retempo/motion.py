@@ -475,7 +475,7 @@ def _checked(path: Path, *args: Any, **kwargs: Any) -> Motion:
     try:
         return Motion._unchecked(*args, **kwargs)
     except RetempoError as exc:
-        raise RetempoError(f"{path}: {exc}") from None
+        raise RetempoError(f"{path}: {exc}", file=str(path), line=exc.line) from None
 
 
 def _read(path: Path) -> bytes:
@@ -486,10 +486,8 @@ def _load_acclaim(path: Path, skeleton: Path, fps: float | None, scale: float | 
     try:
         d: dict[str, Any] = _core.read_amc(_read(path), _read(skeleton))
     except RetempoError as exc:
-        msg = str(exc)
-        if msg.startswith("skeleton: "):
-            raise RetempoError(f"{skeleton}: {msg[len('skeleton: ') :]}") from None
-        raise RetempoError(f"{path}: {msg}") from None
+        bad = skeleton if exc.arg == "skeleton" else path
+        raise RetempoError(f"{bad}: {exc}", file=str(bad), line=exc.line) from None
     sk = d["skeleton"]
     values: FloatArray = d["values"]
     n = values.shape[0]
@@ -564,7 +562,7 @@ def _load_bvh(path: Path, fps: float | None, scale: float | None) -> Motion:
     try:
         d: dict[str, Any] = _core.read_bvh(_read(path))
     except RetempoError as exc:
-        raise RetempoError(f"{path}: {exc}") from None
+        raise RetempoError(f"{path}: {exc}", file=str(path), line=exc.line) from None
     names: list[str] = d["names"]
     parents: list[int] = d["parents"]
     offsets: FloatArray = d["offsets"].copy()

@@ -49,6 +49,31 @@ pub enum CoreError {
     Invalid { arg: &'static str, reason: String },
 }
 
+impl CoreError {
+    /// The argument the error is about.
+    pub fn arg(&self) -> &'static str {
+        match self {
+            CoreError::NotFinite { arg, .. }
+            | CoreError::NotFiniteAt { arg, .. }
+            | CoreError::OutOfDomain { arg, .. }
+            | CoreError::Negative { arg, .. }
+            | CoreError::Shape { arg, .. }
+            | CoreError::Invalid { arg, .. } => arg,
+        }
+    }
+
+    /// The first offending index (the row, for a `(rows, columns)` array), if any.
+    pub fn index(&self) -> Option<usize> {
+        match self {
+            CoreError::NotFinite { index, .. }
+            | CoreError::OutOfDomain { index, .. }
+            | CoreError::Negative { index, .. } => Some(*index),
+            CoreError::NotFiniteAt { row, .. } => Some(*row),
+            CoreError::Shape { .. } | CoreError::Invalid { .. } => None,
+        }
+    }
+}
+
 pub type Result<T> = std::result::Result<T, CoreError>;
 
 pub(crate) fn check_finite(arg: &'static str, values: &[f64]) -> Result<()> {

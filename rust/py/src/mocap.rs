@@ -8,10 +8,8 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use retempo_core::mocap::{self, MocapError, Skeleton};
 
-use crate::RetempoError;
-
 fn to_py(e: MocapError) -> PyErr {
-    RetempoError::new_err(e.to_string())
+    crate::error(e.to_string(), None, None, Some(e.line))
 }
 
 // The grammars are ASCII; stray bytes (e.g. Latin-1 in comments) must not stop a read.
@@ -72,7 +70,7 @@ fn read_asf<'py>(py: Python<'py>, data: &[u8]) -> PyResult<Bound<'py, PyDict>> {
 fn read_amc<'py>(py: Python<'py>, data: &[u8], skeleton: &[u8]) -> PyResult<Bound<'py, PyDict>> {
     let sk = py
         .detach(|| mocap::asf::parse(&text(skeleton)))
-        .map_err(|e| RetempoError::new_err(format!("skeleton: {e}")))?;
+        .map_err(|e| crate::error(e.to_string(), Some("skeleton"), None, Some(e.line)))?;
     let (amc, rot) = py
         .detach(|| {
             let amc = mocap::amc::parse(&text(data), &sk)?;

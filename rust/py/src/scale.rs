@@ -1,4 +1,4 @@
-//! Bindings of the temporal-scaling kernel (Sec. III-B) and the time warp.
+//! Bindings of `retempo_core::scale`: the temporal-scaling kernel (Sec. III-B).
 
 use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
@@ -6,10 +6,10 @@ use numpy::{
 };
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-use retempo_core::limits::Limits;
 use retempo_core::scale::{self, Curve, Options, Scaled, Status};
 use retempo_core::{Grid, TimeWarp};
 
+use crate::limits::limits;
 use crate::{pooled, slice as contiguous, slice2 as contiguous2, to_py, RetempoError};
 
 fn grid(arg: &str, origin: f64, spacing: f64, rows: usize) -> PyResult<Grid> {
@@ -19,23 +19,6 @@ fn grid(arg: &str, origin: f64, spacing: f64, rows: usize) -> PyResult<Grid> {
         )));
     }
     Grid::new(origin, spacing, rows - 3).map_err(to_py)
-}
-
-/// Borrowed joint limits from the arrays of a call.
-fn limits<'a>(
-    lower: &'a PyReadonlyArray1<'_, f64>,
-    upper: &'a PyReadonlyArray1<'_, f64>,
-    velocity: &'a PyReadonlyArray1<'_, f64>,
-    acceleration: Option<&'a PyReadonlyArray1<'_, f64>>,
-) -> PyResult<Limits<'a>> {
-    Ok(Limits {
-        lower: contiguous("lower", lower)?,
-        upper: contiguous("upper", upper)?,
-        velocity: contiguous("velocity", velocity)?,
-        acceleration: acceleration
-            .map(|a| contiguous("acceleration", a))
-            .transpose()?,
-    })
 }
 
 /// The continuous result of a scaling run.
@@ -312,115 +295,8 @@ fn scale_layers<'py>(
     Ok(PyScaled { inner })
 }
 
-/// Whether the quintic transition from piece `a` to piece `b` over
-/// `[t0, t0 + d]`, given both pieces' derivatives on the uniform grid `t`,
-/// keeps the limits in continuous time (`retempo_core::blend`).
-#[pyfunction]
-#[pyo3(signature = (t, t0, d, a, b, lower, upper, velocity, acceleration=None))]
-#[allow(clippy::too_many_arguments)]
-fn blend_within<'py>(
-    py: Python<'py>,
-    t: PyReadonlyArray1<'py, f64>,
-    t0: f64,
-    d: f64,
-    a: Vec<PyReadonlyArray2<'py, f64>>,
-    b: Vec<PyReadonlyArray2<'py, f64>>,
-    lower: PyReadonlyArray1<'py, f64>,
-    upper: PyReadonlyArray1<'py, f64>,
-    velocity: PyReadonlyArray1<'py, f64>,
-    acceleration: Option<PyReadonlyArray1<'py, f64>>,
-) -> PyResult<bool> {
-    let joints = lower.len();
-    let n = t.len();
-    fn rows<'a>(
-        name: &str,
-        g: &'a [PyReadonlyArray2<'_, f64>],
-        n: usize,
-        joints: usize,
-    ) -> PyResult<Vec<&'a [f64]>> {
-        g.iter()
-            .enumerate()
-            .map(|(m, x)| {
-                if x.shape() != [n, joints] {
-                    return Err(RetempoError::new_err(format!(
-                        "{name}[{m}]: shape {:?}, expected ({n}, {joints})",
-                        x.shape()
-                    )));
-                }
-                contiguous2(name, x)
-            })
-            .collect()
-    }
-    let (ga, gb) = (rows("a", &a, n, joints)?, rows("b", &b, n, joints)?);
-    let lim = limits(&lower, &upper, &velocity, acceleration.as_ref())?;
-    let tt = contiguous("t", &t)?;
-    py.detach(|| retempo_core::blend::blend_within(tt, t0, d, &ga, &gb, joints, &lim))
-        .map_err(to_py)
-}
-
-/// The C2 time warp through beat times: d^nu u / dtau^nu at `tau` (nu 0..3).
-#[pyfunction]
-#[pyo3(signature = (beat_times, tau, nu=0))]
-fn warp_evaluate<'py>(
-    py: Python<'py>,
-    beat_times: PyReadonlyArray1<'py, f64>,
-    tau: PyReadonlyArray1<'py, f64>,
-    nu: u32,
-) -> PyResult<Bound<'py, PyArray1<f64>>> {
-    let warp = TimeWarp::new(contiguous("beat_times", &beat_times)?).map_err(to_py)?;
-    let t = contiguous("tau", &tau)?;
-    let mut out = vec![0.0; t.len()];
-    warp.evaluate(t, nu, &mut out).map_err(to_py)?;
-    Ok(out.into_pyarray(py))
-}
-
-/// The C2 time warp through beat times, kept for repeated use (a
-/// [`retempo.BeatGrid`] maps seconds to beats with it).
-#[pyclass(name = "TimeWarp", module = "retempo._core", frozen)]
-pub struct PyTimeWarp {
-    inner: TimeWarp,
-}
-
-#[pymethods]
-impl PyTimeWarp {
-    #[new]
-    fn new(beat_times: PyReadonlyArray1<'_, f64>) -> PyResult<Self> {
-        let inner = TimeWarp::new(contiguous("beat_times", &beat_times)?).map_err(to_py)?;
-        Ok(Self { inner })
-    }
-
-    /// d^nu u / dtau^nu [beat/s^nu] at the output times `tau` [s] (nu 0..3).
-    #[pyo3(signature = (tau, nu=0))]
-    fn evaluate<'py>(
-        &self,
-        py: Python<'py>,
-        tau: PyReadonlyArray1<'py, f64>,
-        nu: u32,
-    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let t = contiguous("tau", &tau)?;
-        let mut out = vec![0.0; t.len()];
-        self.inner.evaluate(t, nu, &mut out).map_err(to_py)?;
-        Ok(out.into_pyarray(py))
-    }
-
-    /// The times [s] at which the warp reaches the beats `u`.
-    fn inverse<'py>(
-        &self,
-        py: Python<'py>,
-        u: PyReadonlyArray1<'py, f64>,
-    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let uu = contiguous("u", &u)?;
-        let mut out = vec![0.0; uu.len()];
-        self.inner.inverse_many(uu, &mut out).map_err(to_py)?;
-        Ok(out.into_pyarray(py))
-    }
-}
-
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyScaled>()?;
-    m.add_class::<PyTimeWarp>()?;
     m.add_function(wrap_pyfunction!(scale_layers, m)?)?;
-    m.add_function(wrap_pyfunction!(warp_evaluate, m)?)?;
-    m.add_function(wrap_pyfunction!(blend_within, m)?)?;
     Ok(())
 }
