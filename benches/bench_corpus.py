@@ -65,11 +65,9 @@ def main() -> int:
     n = len(cases)
     print(f"{n} cases: {sorted({c.take.rsplit('/', 1)[-1] for c in cases})} x hrp2 x 1.0, 1.5")
 
-    batch._ROBOTS.clear()
-    batch._TRAJECTORIES.clear()
+    batch.pipeline.clear_caches()
     t_serial, serial = _timed("serial", lambda: batch.run(cases, jobs=0, progress=False))
-    batch._ROBOTS.clear()
-    batch._TRAJECTORIES.clear()
+    batch.pipeline.clear_caches()
     t_pool, pool = _timed("pool", lambda: batch.run(cases, jobs=args.jobs, progress=False))
     if _strip(pool) != _strip(serial):
         print("bench_corpus: the pool's rows differ from the serial ones", file=sys.stderr)

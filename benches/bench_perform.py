@@ -73,7 +73,7 @@ def run(performer: Performer, heard: np.ndarray) -> tuple[np.ndarray, np.ndarray
 def kernel_times(performer: Performer, heard: np.ndarray) -> np.ndarray:
     """Wall time [us] of each call of the re-plan kernel in a second run: how
     much of ``push_beat`` the Rust kernel is, and how much Python around it."""
-    core = retempo.perform._core
+    core = retempo._core
     kernel = core.scale_layers
     times: list[int] = []
 

@@ -44,8 +44,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 import retempo
-from retempo import baselines
 from retempo.examples import synthetic_dance
+from retempo.scaling import baselines
 
 JOINTS = 30
 FPS = 120.0
@@ -137,7 +137,7 @@ def patched(target: Any, name: str, value: Any) -> Iterator[None]:
 
 
 def scale_breakdown(case: Case) -> tuple[float, list[tuple[str, float]]]:
-    mod = importlib.import_module("retempo.scale")
+    mod = importlib.import_module("retempo.scaling.temporal")
     watch = Stopwatch()
     core = mod._core
 
@@ -149,7 +149,7 @@ def scale_breakdown(case: Case) -> tuple[float, list[tuple[str, float]]]:
         def __getattr__(self, name: str) -> Any:
             return getattr(core, name)
 
-    dec = importlib.import_module("retempo._decomposition")
+    dec = importlib.import_module("retempo.scaling.decomposition")
     # (module, name, label); indented labels are parts of the stage above.
     stages = [
         (mod, "resolve", "resolve (arguments, beat grids)"),

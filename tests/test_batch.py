@@ -184,7 +184,7 @@ def test_resume_skips_written_cases(tmp_path, monkeypatch):
         calls.append(case.key)
         return real(case)
 
-    monkeypatch.setattr(batch, "run_case", counting)
+    monkeypatch.setattr(batch.runner, "run_case", counting)
     a, b = (_bad_case(tmp_path, speed=s) for s in (1.0, 1.5))
     out = dict(out_csv=tmp_path / "r.csv", out_json=tmp_path / "r.json")
     first = batch.run([a], jobs=0, **out)

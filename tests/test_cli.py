@@ -38,7 +38,7 @@ def test_bad_option_value_is_one_line_without_traceback():
 def test_plugins_lists_builtins():
     result = CliRunner().invoke(main, ["plugins"])
     assert result.exit_code == 0, result.output
-    assert "retempo.beats (built-in)" in result.output
+    assert "retempo.builtin.beats (built-in)" in result.output
 
 
 def test_inspect_and_keyposes_on_real_mocap(shared, tmp_path):

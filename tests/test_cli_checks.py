@@ -30,7 +30,7 @@ from retempo.examples import robot_dance
 
 
 def _module(name: str):
-    """The module itself (``retempo.scale`` etc. are also functions of the package)."""
+    """The module itself (``retempo.scale`` etc. are the functions)."""
     return importlib.import_module(f"retempo.{name}")
 
 
@@ -63,12 +63,12 @@ def no_work(monkeypatch):
         raise AssertionError("expensive work ran before the arguments were checked")
 
     targets = [
-        ("scale", "scale"),
-        ("compare", "compare"),
-        ("retarget", "retarget"),
+        ("scaling.temporal", "scale"),
+        ("scaling.compare", "compare"),
+        ("retargeting", "retarget"),
         ("motion", "load_motion"),
-        ("render", "render"),
-        ("baselines", "naive"),
+        ("physics.rendering", "render"),
+        ("scaling.baselines", "naive"),
         ("beats", "from_audio"),
         ("beats", "from_motion"),
     ]
@@ -183,7 +183,7 @@ def test_target_tempo_out_of_range_is_refused_before_scaling(tmp_path, files, mo
     def forbidden(*_a, **_k):
         raise AssertionError("scaled")
 
-    monkeypatch.setattr(_module("scale"), "scale", forbidden)
+    monkeypatch.setattr(_module("scaling.temporal"), "scale", forbidden)
     args = _scale_args(files, tmp_path)
     args[args.index("--source-beats") : args.index("--source-beats") + 2] = ["--source-bpm", "30"]
     result = CliRunner().invoke(main, [*args, "--bpm", "600"])
@@ -303,7 +303,7 @@ def test_policy_defaults_follow_retempo_scale():
     default = inspect.signature(retempo.scale).parameters["policy"].default
     assert _option_default("scale", "policy") == default
     assert _option_default("compare", "policy") == default
-    from retempo.compare import compare
+    from retempo.scaling.compare import compare
 
     assert inspect.signature(compare).parameters["policy"].default == default
 
@@ -320,7 +320,7 @@ def test_compare_exits_2_when_retempo_is_infeasible(files):
 
 
 def test_compare_api_passes_the_policy_on(files, hrp2):
-    from retempo.compare import compare
+    from retempo.scaling.compare import compare
 
     bad = retempo.JointTrajectory.load(files / "bad.npz")
     beats = retempo.beats.from_file(files / "beats.txt")
@@ -430,7 +430,7 @@ def test_render_reports_its_frames(quick_bars, hrp2, monkeypatch, tmp_path):
             time.sleep(0.01)
             yield np.zeros((height, width, 3), dtype=np.uint8)
 
-    monkeypatch.setattr(_module("render"), "render_frames", frames)
+    monkeypatch.setattr(_module("physics.rendering"), "render_frames", frames)
     traj = retempo.JointTrajectory(np.zeros((21, 1)), [hrp2.upper_body[0]], rate=10.0)
     term = _Terminal()
     with _progress.reporting(term):
@@ -443,7 +443,7 @@ def test_render_reports_its_frames(quick_bars, hrp2, monkeypatch, tmp_path):
 def test_cli_bars_go_to_a_terminal_and_errors_start_a_new_line(
     tmp_path, files, quick_bars, monkeypatch
 ):
-    scale_module = _module("scale")
+    scale_module = _module("scaling.temporal")
     real_scale = scale_module.scale
 
     def slow_scale(*args, **kwargs):
@@ -529,7 +529,7 @@ def test_scale_lists_every_file_and_the_worst_keypose_error(tmp_path, files, mon
         Path(path).write_bytes(b"video")
         return Path(path)
 
-    monkeypatch.setattr(_module("render"), "render", fake_render)
+    monkeypatch.setattr(_module("physics.rendering"), "render", fake_render)
     paths = [tmp_path / n for n in ("o.npz", "r.json", "p.png", "v.mp4")]
     args = [*_scale_args(files, tmp_path), "--speed", "1.3", "--report", str(paths[1])]
     args += ["--plot", str(paths[2]), "--render", str(paths[3])]

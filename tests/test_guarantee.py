@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 import retempo
 from retempo import Performer
 from retempo.errors import InfeasibleError, RetempoError
-from retempo.scale import POLICIES
+from retempo.scaling.temporal import POLICIES
 
 DENSE = 64
 KINDS = ("position", "velocity", "acceleration")

@@ -259,7 +259,7 @@ def test_load_robot_through_the_entry_point():
 
 
 def test_generic_mjcf_loader_reads_the_same_limits():
-    from retempo.robots import load_mjcf
+    from retempo.robot import load_mjcf
 
     robot, generic = hrp2.make_robot(), load_mjcf(hrp2.MJCF_PATH)
     assert generic.joint_names == robot.joint_names

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from retempo import JointTrajectory, _io
-from retempo.render import _write_atomically
+from retempo.physics.rendering import _write_atomically
 from retempo.trajectory import atomic_write, atomic_write_text
 
 posix_only = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals and modes")

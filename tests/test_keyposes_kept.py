@@ -16,9 +16,9 @@ from hypothesis import strategies as st
 
 import retempo
 from retempo import batch
-from retempo._decomposition import decompose, pin_levels, reach, reachable, rest_to_rest
 from retempo.bspline import UniformBSpline, fit_hierarchy
 from retempo.examples import robot_dance
+from retempo.scaling.decomposition import decompose, pin_levels, reach, reachable, rest_to_rest
 
 
 @given(

@@ -25,7 +25,10 @@ PLUGINS = ROOT / "plugins"
 
 
 def _module(path: Path) -> str:
-    return ".".join(path.relative_to(PACKAGE).with_suffix("").parts)
+    """Dotted name inside the package; a subpackage is its ``__init__``, the
+    package itself is ``""``."""
+    parts = path.relative_to(PACKAGE).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
 MODULES = {_module(p): p for p in sorted(PACKAGE.rglob("*.py"))}
@@ -44,8 +47,12 @@ def _runtime_nodes(tree: ast.AST):
 
 
 def _imports(path: Path):
-    """``(target module or package-relative module, names)`` of every import."""
+    """``(absolute target module, names)`` of every import; relative imports
+    are resolved against the importing module's package."""
     tree = ast.parse(path.read_text(), filename=str(path))
+    inside = PACKAGE in path.parents or path.parent == PACKAGE
+    here = ["retempo", *_module(path).split(".")] if inside and _module(path) else ["retempo"]
+    package = here if path.name == "__init__.py" else here[:-1]
     for node in _runtime_nodes(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
@@ -53,25 +60,34 @@ def _imports(path: Path):
         elif isinstance(node, ast.ImportFrom):
             names = tuple(a.name for a in node.names)
             if node.level:
-                yield "retempo." + (node.module or ""), names
+                base = package[: len(package) - (node.level - 1)]
+                yield ".".join([*base, *([node.module] if node.module else [])]), names
             else:
                 yield node.module or "", names
 
 
 def _package_deps(path: Path) -> set[str]:
+    """The package's modules that importing ``path`` runs: each target, the
+    packages above it (their ``__init__`` runs first) and any imported
+    submodule, less the importing module's own packages (already running)."""
+    me = _module(path)
+    own = {".".join(me.split(".")[:k]) for k in range(len(me.split(".")) + 1)}
     out = set()
     for target, names in _imports(path):
-        if target == "retempo.":
-            out.update(n for n in names if n in MODULES)
-        elif target.startswith("retempo."):
-            head = target.split(".")[1]
-            if head in MODULES:
-                out.add(head)
+        if target != "retempo" and not target.startswith("retempo."):
+            continue
+        parts = target.split(".")[1:]
+        found = [".".join(parts[:k]) for k in range(1, len(parts) + 1)]
+        found += [".".join([*parts, n]) for n in names]
+        out.update(m for m in found if m in MODULES and m not in own)
     return out
 
 
 def test_the_checks_see_the_package():
-    assert {"scale", "perform", "cli", "beats", "_beatgrid"} <= set(MODULES)
+    assert {"scaling.temporal", "perform.performer", "cli", "beats", "_beatgrid"} <= set(MODULES)
+    assert "scaling.temporal" in _package_deps(MODULES["perform.planning"]) or (
+        "scaling.decomposition" in _package_deps(MODULES["perform.planning"])
+    )
 
 
 @pytest.mark.parametrize("name", [m for m in MODULES if m != "cli"])
@@ -98,12 +114,12 @@ def test_no_private_name_crosses_a_module(path):
         for n in names:
             private = n.startswith("_") and not n.startswith("__")
             # A private module (``from . import _io``) is shared through public names.
-            module = target == "retempo." and n in MODULES
+            module = (target.removeprefix("retempo").lstrip(".") + "." + n).lstrip(".") in MODULES
             assert not private or module or n == "_core", f"{path.name}: {n} from {target}"
 
 
 def test_no_import_cycles():
-    graph = {m: _package_deps(p) - {m} for m, p in MODULES.items()}
+    graph = {m: _package_deps(p) - {m} for m, p in MODULES.items() if m}
     state: dict[str, int] = {}
 
     def visit(m: str, path: list[str]) -> None:

@@ -17,7 +17,7 @@ from hypothesis import given
 from test_urdf_fuzz import MUTATIONS, _tetra_stl, check_load, mutate
 
 from retempo import RetempoError, load_robot
-from retempo.robots import RobotWarning
+from retempo.robot import RobotWarning
 
 pytest.importorskip("mujoco")
 

@@ -341,7 +341,7 @@ def test_core_transition_check_matches_the_definition(seed, n, d, scale, acc):
     vel = np.full(joints, 3.0)
     am = np.full(joints, 4.0) if acc else None
     piece = type("Piece", (), {"end": math.inf})()
-    blend = retempo.perform._Blend(piece, piece, 0.0, d)
+    blend = retempo.perform.pieces.Blend(piece, piece, 0.0, d)
     x = np.clip(t / d, 0.0, 1.0)
     g = [blend._combine(x, a, b, k) for k in range(orders)]
 

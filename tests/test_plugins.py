@@ -61,8 +61,8 @@ def toy_robot(name="toy") -> Robot:
 
 def test_builtins_and_installed_plugins_are_listed(fresh_registry):
     infos = {p.name: p for p in registry.plugins()}
-    assert infos["retempo.limits"].builtin
-    assert sorted(infos["retempo.limits"].provides["limit_policies"]) == [
+    assert infos["retempo.builtin.limits"].builtin
+    assert sorted(infos["retempo.builtin.limits"].provides["limit_policies"]) == [
         "margin",
         "model",
         "override",
@@ -362,15 +362,17 @@ def test_builtin_name_is_refused_and_other_registrations_stand(fresh_registry):
     with pytest.warns(
         PluginWarning,
         match=r"'impostor': limit policy 'model' refused, it is already registered by"
-        r" built-in plugin 'retempo.limits'.*RETEMPO_OVERRIDE_PLUGINS",
+        r" built-in plugin 'retempo.builtin.limits'.*RETEMPO_OVERRIDE_PLUGINS",
     ):
         policies = registry.get("limit_policies")
     assert policies["model"] is model_policy
     assert policies["strict"] is impostor
     info = {p.name: p for p in registry.plugins()}
-    assert info["impostor"].refused == ["limit policy 'model' (registered by 'retempo.limits')"]
+    assert info["impostor"].refused == [
+        "limit policy 'model' (registered by 'retempo.builtin.limits')"
+    ]
     assert info["impostor"].provides == {"limit_policies": ["strict"]}
-    assert "model" in info["retempo.limits"].provides["limit_policies"]
+    assert "model" in info["retempo.builtin.limits"].provides["limit_policies"]
 
 
 def test_explicit_override_replaces_a_builtin(fresh_registry):

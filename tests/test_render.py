@@ -8,7 +8,7 @@ import pytest
 
 import retempo
 from retempo import JointTrajectory, RetempoError
-from retempo.render import CONTACT_SHEET_GRID
+from retempo.physics.rendering import CONTACT_SHEET_GRID
 
 mujoco = pytest.importorskip("mujoco", reason="MuJoCo is not installed (pip install mujoco)")
 pytest.importorskip(
@@ -23,7 +23,7 @@ RATE = 50.0
 @pytest.fixture(scope="module")
 def hrp2():
     robot = retempo.load_robot("hrp2")
-    from retempo.render import _gl_context, gl_backend
+    from retempo.physics.rendering import _gl_context, gl_backend
 
     try:
         _gl_context(16, 16).free()

@@ -28,7 +28,9 @@ soundfile = pytest.importorskip("soundfile", reason="soundfile is not installed"
 
 W, H, FPS = 160, 120, 10
 SR = 16000
-render_module = importlib.import_module("retempo.render")  # `retempo.render` is the function
+render_module = importlib.import_module(
+    "retempo.physics.rendering"
+)  # `retempo.render` is the function
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +40,7 @@ def robot():
 
 @pytest.fixture(scope="module")
 def hrp2(robot):
-    from retempo.render import _gl_context, gl_backend
+    from retempo.physics.rendering import _gl_context, gl_backend
 
     try:
         _gl_context(16, 16).free()

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 import retempo
 from retempo import Motion, RetempoError
-from retempo.retarget import DEFAULT_NAME_MAPS, RetargetReport, balance_legs, detect_name_map
+from retempo.retargeting import DEFAULT_NAME_MAPS, RetargetReport, balance_legs, detect_name_map
 
 mujoco = pytest.importorskip("mujoco", reason="MuJoCo is not installed")
 
@@ -568,10 +568,8 @@ def test_reachable_poses_are_reproduced(robots, name):
     check()
 
 
-def test_long_motion_is_fast(cmu_09, robots):
-    """3 min at 120 fps retargets in seconds (generous bound for a loaded machine)."""
-    import time
-
+def test_long_motion_retargets_every_frame(cmu_09, robots):
+    """3 min at 120 fps (its speed is measured by benches, not here)."""
     reps = int(np.ceil(180.0 / cmu_09.duration))
     n = int(180 * cmu_09.fps)
     motion = Motion(
@@ -582,8 +580,8 @@ def test_long_motion_is_fast(cmu_09, robots):
         np.concatenate([cmu_09.root_positions] * reps)[:n],
         cmu_09.fps,
     )
-    start = time.perf_counter()
     traj = retempo.retarget(motion, robots["hrp2"])
-    elapsed = time.perf_counter() - start
     assert traj.n_frames == n
-    assert elapsed < 30.0, f"{elapsed:.1f} s"
+    lim = robots["hrp2"].limits
+    cols = [lim.names.index(j) for j in traj.joint_names]
+    assert np.all(traj.positions >= lim.lower[cols]) and np.all(traj.positions <= lim.upper[cols])

@@ -16,7 +16,7 @@ import pytest
 
 import retempo
 from retempo import JointLimits, RetempoError, Robot, load_robot
-from retempo.robots import REQUIRED_SEGMENTS, RobotWarning, load_mjcf
+from retempo.robot import REQUIRED_SEGMENTS, RobotWarning, load_mjcf
 
 mujoco = pytest.importorskip("mujoco")
 
@@ -424,7 +424,7 @@ def tetra_stl() -> bytes:
          "XML entity declarations are not allowed"),
     ],
 )  # fmt: skip
-@pytest.mark.filterwarnings("ignore::retempo.robots.RobotWarning")
+@pytest.mark.filterwarnings("ignore::retempo.robot.RobotWarning")
 def test_urdf_errors_name_the_users_line(tmp_path, old, new, at, message):
     text = TOY_URDF.replace(old, new, 1)
     assert text != TOY_URDF
@@ -435,7 +435,7 @@ def test_urdf_errors_name_the_users_line(tmp_path, old, new, at, message):
     assert str(info.value).startswith(f"{path}:{line_of(text, at)}: {message}"), str(info.value)
 
 
-@pytest.mark.filterwarnings("ignore::retempo.robots.RobotWarning")
+@pytest.mark.filterwarnings("ignore::retempo.robot.RobotWarning")
 def test_mujoco_compile_errors_name_the_users_line(tmp_path):
     # Passes retempo's checks (not zero) but MuJoCo refuses it.
     text = TOY_URDF.replace('<axis xyz="0 1 0"/>', '<axis xyz="0 0 1e-20"/>')
@@ -464,12 +464,12 @@ def test_mujoco_mesh_errors_name_the_users_file_line_and_mesh(tmp_path):
     assert "broken.stl" in message and "retempo_mesh" not in message
 
 
-@pytest.mark.filterwarnings("ignore::retempo.robots.RobotWarning")
+@pytest.mark.filterwarnings("ignore::retempo.robot.RobotWarning")
 def test_mujoco_parse_errors_are_mapped_from_the_rewritten_xml(tmp_path, monkeypatch):
     # MuJoCo's XML reader quotes lines of the XML retempo writes; the error names the
     # user's line instead. Nothing the checks let through reaches that reader broken,
     # so break the rewritten XML on purpose.
-    prepare = retempo_urdf._prepare
+    prepare = retempo_urdf.build._prepare
 
     def broken(*args):
         prep = prepare(*args)
@@ -477,7 +477,7 @@ def test_mujoco_parse_errors_are_mapped_from_the_rewritten_xml(tmp_path, monkeyp
         prep.xml = prep.xml.replace('size="0.05 0.05 0.2"', 'size="0.05 0.05"')
         return prep
 
-    monkeypatch.setattr(retempo_urdf, "_prepare", broken)
+    monkeypatch.setattr(retempo_urdf.build, "_prepare", broken)
     path = tmp_path / "toy.urdf"
     path.write_text(TOY_URDF)
     with pytest.raises(RetempoError) as info:
@@ -533,7 +533,7 @@ def _unsafe(case: str, root: Path) -> tuple[str, str]:
         "unknown_package_traversal",
     ],
 )  # fmt: skip
-@pytest.mark.filterwarnings("ignore::retempo.robots.RobotWarning")
+@pytest.mark.filterwarnings("ignore::retempo.robot.RobotWarning")
 def test_unsafe_mesh_paths_are_refused_and_never_opened(robot_dir, monkeypatch, case):
     filename, target = _unsafe(case, robot_dir)
     text = TOY_URDF.replace("package://toy/meshes/base.dae", filename)

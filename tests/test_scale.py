@@ -10,10 +10,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import retempo
-from retempo import baselines
 from retempo.errors import InfeasibleError
 from retempo.examples import synthetic_dance
-from retempo.scale import scale
+from retempo.scaling import baselines
+from retempo.scaling.temporal import scale
 
 DENSE = 16
 
@@ -204,7 +204,7 @@ def test_naive_violates_and_scale_does_not_and_beats_pollard_on_detail():
     pd = baselines.pollard(traj, d.beats, speed=1.5, limits=lim, rate=200)
     assert np.abs(pd.velocities()).max() <= vmax * (1 + 1e-6)
 
-    from retempo.compare import compare
+    from retempo.scaling.compare import compare
 
     table = compare(traj, d.beats, speed=1.5, limits=lim, rate=200, keyposes=d.keypose_beats)
     # More of the original's fine detail survives than through the PD filter.

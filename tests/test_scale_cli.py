@@ -10,10 +10,10 @@ import pytest
 from click.testing import CliRunner
 
 import retempo
-from retempo import baselines
 from retempo.cli import main
 from retempo.examples import robot_dance
-from retempo.scale import scale
+from retempo.scaling import baselines
+from retempo.scaling.temporal import scale
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 import retempo
 from retempo import JointTrajectory, RetempoError
-from retempo.sim import support_margin
+from retempo.physics.simulation import support_margin
 
 mujoco = pytest.importorskip("mujoco", reason="MuJoCo is not installed (pip install mujoco)")
 pytest.importorskip(
@@ -158,7 +158,7 @@ def test_stabilizer_finds_the_ankles_and_holds_still(hrp2):
     """The stabiliser acts on HRP-2's ankle pitch/roll joints, keeps a still robot
     still (its rate feedback is filtered: unfiltered, contact vibration drove a
     7 cm ZMP oscillation here), is off with a held base and off by default."""
-    sim = sys.modules["retempo.sim"]
+    sim = sys.modules["retempo.physics.simulation"]
     model = hrp2.model()
     data = mujoco.MjData(model)
     data.qpos[hrp2.qpos_indices(model)] = hrp2.rest_pose

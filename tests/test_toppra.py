@@ -10,8 +10,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 import retempo
-from retempo import baselines
 from retempo.examples import synthetic_dance
+from retempo.scaling import baselines
 
 RATE = 100.0
 

@@ -21,7 +21,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from retempo import RetempoError, Robot, load_robot
-from retempo.robots import RobotWarning
+from retempo.robot import RobotWarning
 
 pytest.importorskip("mujoco")
 retempo_urdf = pytest.importorskip("retempo_urdf")

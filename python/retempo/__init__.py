@@ -4,12 +4,11 @@ The numerical kernels live in the Rust extension :mod:`retempo._core`; this
 package is the public Python API around them.
 """
 
-from __future__ import annotations
+import logging as _logging
 
-import logging
-
-from . import analysis, baselines, batch, beats, bspline, examples, keyposes, plugins
+from . import analysis, batch, beats, bspline, examples, keyposes, plugins
 from ._core import __version__
+from ._moved import install as _install_moved
 from .beats import BeatGrid
 from .bspline import Hierarchy, UniformBSpline, fit, fit_hierarchy, quintic_alpha
 from .errors import InfeasibleError, RetempoError, RetempoWarning
@@ -18,15 +17,15 @@ from .keyposes import Keyposes
 from .limits import JointLimits, limits_for
 from .motion import Motion, load_motion
 from .perform import Performer
-from .render import render
-from .retarget import RetargetReport, balance_legs, retarget
-from .robots import Robot, load_robot, robots
-from .scale import ScaleReport, ScaleResult, scale
-from .sim import SimulationResult, simulate
+from .physics import SimulationResult, render, simulate
+from .retargeting import RetargetReport, balance_legs, retarget
+from .robot import Robot, load_robot, robots
+from .scaling import ScaleReport, ScaleResult, baselines, scale
 from .trajectory import JointTrajectory
 
 # Libraries log; applications decide where it goes.
-logging.getLogger("retempo").addHandler(logging.NullHandler())
+_logging.getLogger("retempo").addHandler(_logging.NullHandler())
+_install_moved()
 
 __all__ = [
     "BeatGrid",

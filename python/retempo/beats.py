@@ -34,7 +34,6 @@ from . import plugins
 from ._beatgrid import BeatGrid
 from ._validate import FloatArray, finite_scalar, positive_scalar
 from .errors import RetempoError
-from .hookspecs import hookimpl
 
 __all__ = [
     "BeatGrid",
@@ -611,11 +610,3 @@ def load(name: str, *args: Any, **options: Any) -> BeatGrid:
             f"beat source {name!r} returned {type(grid).__name__}, expected a BeatGrid"
         )
     return grid
-
-
-@hookimpl
-def register_beat_sources(register: Callable[..., None]) -> None:
-    register("bpm", from_bpm)
-    register("file", from_file)
-    register("motion", from_motion)
-    register("audio", from_audio)

@@ -336,7 +336,7 @@ def demo_perform(out_dir: str | os.PathLike[str]) -> dict[str, Any]:
     from ._io import write_json
     from .beats import from_audio
     from .perform import Performer, performance_report, stream_trajectory
-    from .robots import load_robot
+    from .robot import load_robot
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

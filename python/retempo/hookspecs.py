@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from .beats import BeatGrid
     from .keyposes import Keyposes
     from .limits import JointLimits
-    from .robots import Robot
+    from .robot import Robot
 
 hookspec = pluggy.HookspecMarker("retempo")
 hookimpl = pluggy.HookimplMarker("retempo")

@@ -26,7 +26,6 @@ from . import analysis, plugins
 from ._validate import FloatArray, as_float_array, check_finite, finite_scalar
 from .beats import BeatGrid
 from .errors import RetempoError
-from .hookspecs import hookimpl
 
 __all__ = ["Keyposes", "detect", "manual", "methods", "speed_minima", "variance_minima"]
 
@@ -310,10 +309,3 @@ def manual(
     u = np.sort(as_float_array("beats", beats, (0, 1)).reshape(-1))
     check_finite("beats", u)
     return Keyposes(np.asarray(_grid(grid).to_time(u), dtype=float), u, "manual")
-
-
-@hookimpl
-def register_keypose_detectors(register: Callable[..., None]) -> None:
-    register("manual", manual)
-    register("speed-minima", speed_minima)
-    register("variance-minima", variance_minima)

@@ -37,7 +37,6 @@ import numpy as np
 
 from ._validate import FloatArray, as_float_array
 from .errors import RetempoError
-from .hookspecs import hookimpl
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -45,7 +44,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 if TYPE_CHECKING:
-    from .robots import Robot
+    from .robot import Robot
 
 __all__ = ["JointLimits", "limits_for", "read_limits_file"]
 
@@ -460,10 +459,3 @@ def override_policy(
     except RetempoError as exc:
         raise RetempoError(f"{source}: {exc}") from None
     return out.with_margin(margin) if margin else out
-
-
-@hookimpl
-def register_limit_policies(register: Any) -> None:
-    register("model", model_policy)
-    register("margin", margin_policy)
-    register("override", override_policy)

@@ -64,10 +64,10 @@ __all__ = [
 log = logging.getLogger("retempo.plugins")
 
 DEFAULT_PLUGINS: list[str] = [
-    "retempo.beats",
-    "retempo.keyposes",
-    "retempo.limits",
-    "retempo.robots",
+    "retempo.builtin.beats",
+    "retempo.builtin.keyposes",
+    "retempo.builtin.limits",
+    "retempo.builtin.robots",
 ]
 """Modules of retempo itself that register as plugins, the same way third-party ones do."""
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 from retempo.hookspecs import hookimpl
-from retempo.robots import Robot
+from retempo.robot import Robot
 
 __all__ = ["CONTROL_RATE", "REST_POSE", "SEGMENTS", "UPPER_BODY", "jvrc1", "urdf_path"]
 __version__ = "0.1.0"

@@ -28,14 +28,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from . import _progress
-from ._validate import finite_scalar, positive_scalar
-from .errors import RetempoError
+from .. import _progress
+from .._validate import finite_scalar, positive_scalar
+from ..errors import RetempoError
 
 if TYPE_CHECKING:
-    from .robots import Robot
-    from .sim import SimulationResult
-    from .trajectory import JointTrajectory
+    from ..robot import Robot
+    from ..trajectory import JointTrajectory
+    from .simulation import SimulationResult
 
 __all__ = [
     "AUDIO_SUFFIXES",
@@ -130,7 +130,7 @@ class _Playback:
     ) -> None:
         import mujoco
 
-        from .sim import Scene, place_on_floor
+        from .scene import Scene, place_on_floor
 
         self.mujoco = mujoco
         self.model = robot.model()
@@ -164,7 +164,7 @@ class _Playback:
             data.qpos[:] = self.simulation.qpos[i]
             mujoco.mj_forward(model, data)
             return
-        from ._interp import interp_row
+        from .._interp import interp_row
 
         data.qpos[:] = model.qpos0
         data.qpos[self.setup.qadr] = interp_row(self.times, self.q, t)
@@ -182,7 +182,7 @@ def _camera(play: _Playback, times: np.ndarray, width: int, height: int) -> tupl
     """A free camera that keeps the whole robot in view over ``times``, and the
     horizontal offset [m] from the base to the look-at point."""
     mujoco, model, data, setup = play.mujoco, play.model, play.data, play.setup
-    from .sim import geom_corners
+    from .scene import geom_corners
 
     geoms = np.flatnonzero(setup.robot_geom)
     lo = np.full(3, np.inf)
@@ -232,7 +232,7 @@ def render_frames(
     The camera tracks the base horizontally at a fixed distance that keeps the
     robot (over the whole trajectory) in view, from the front-right side.
     """
-    from ._optional import import_mujoco
+    from .._optional import import_mujoco
 
     _ensure_headless()
     mujoco = import_mujoco()
@@ -283,7 +283,7 @@ def _write_atomically(path: Path, write: Any) -> None:
     """``write(temporary path)`` next to ``path``, then rename it over ``path``
     (:func:`retempo._io.atomic_write_path`: mode 0o666 & ~umask, no temporary
     file left when the write fails or is interrupted)."""
-    from ._io import atomic_write_path
+    from .._io import atomic_write_path
 
     atomic_write_path(path, write)
 
@@ -430,8 +430,8 @@ def render(
             or that ffmpeg cannot read (the message names the file and gives
             ffmpeg's last error line).
     """
-    from .robots import Robot
-    from .trajectory import JointTrajectory
+    from ..robot import Robot
+    from ..trajectory import JointTrajectory
 
     if not isinstance(trajectory, JointTrajectory):
         raise RetempoError(

@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import make_interp_spline
 
-from ._plan import Plan, resolve
-from ._validate import FloatArray, int_at_least, positive_scalar
-from .errors import RetempoError
-from .limits import JointLimits
-from .trajectory import JointTrajectory
+from .._validate import FloatArray, int_at_least, positive_scalar
+from ..errors import RetempoError
+from ..limits import JointLimits
+from ..trajectory import JointTrajectory
+from .plan import Plan, resolve
 
 __all__ = ["clip", "naive", "pollard", "toppra"]
 

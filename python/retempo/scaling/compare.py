@@ -8,13 +8,13 @@ from typing import Any
 
 import numpy as np
 
+from .._interp import interp_rows
+from ..errors import InfeasibleError
+from ..trajectory import JointTrajectory
 from . import baselines
-from ._decomposition import keypose_beats
-from ._interp import interp_rows
-from ._plan import resolve
-from .errors import InfeasibleError
-from .scale import scale
-from .trajectory import JointTrajectory
+from .decomposition import keypose_beats
+from .plan import resolve
+from .temporal import scale
 
 __all__ = ["Comparison", "compare"]
 

@@ -12,14 +12,14 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from ._interp import interp_rows
-from ._validate import FloatArray, as_float_array, check_finite
-from .bspline import Hierarchy, UniformBSpline, fit, fit_hierarchy
-from .errors import RetempoError
-from .limits import JointLimits
+from .._interp import interp_rows
+from .._validate import FloatArray, as_float_array, check_finite
+from ..bspline import Hierarchy, UniformBSpline, fit, fit_hierarchy
+from ..errors import RetempoError
+from ..limits import JointLimits
 
 if TYPE_CHECKING:
-    from ._plan import Plan
+    from .plan import Plan
 
 __all__ = [
     "DEFAULT_DETECTOR",
@@ -51,7 +51,7 @@ def keypose_beats(
     """The keyposes as source beats: detected by the registered keypose
     detector ``detector`` (default :data:`DEFAULT_DETECTOR`) for ``"auto"``,
     else as given."""
-    from .keyposes import Keyposes, detect
+    from ..keyposes import Keyposes, detect
 
     if detector is not None and not isinstance(detector, str):
         raise RetempoError(

@@ -11,11 +11,11 @@ from typing import Any
 
 import numpy as np
 
-from ._validate import FloatArray, positive_scalar
-from .beats import BeatGrid
-from .errors import RetempoError, RetempoWarning
-from .limits import JointLimits
-from .trajectory import JointTrajectory
+from .._validate import FloatArray, positive_scalar
+from ..beats import BeatGrid
+from ..errors import RetempoError, RetempoWarning
+from ..limits import JointLimits
+from ..trajectory import JointTrajectory
 
 __all__ = ["MAX_SAMPLES", "Plan", "resolve"]
 
@@ -107,7 +107,7 @@ def resolve(
         raise RetempoError("limit_policy: applies to robot= limits; not with limits=")
     names = set(trajectory.joint_names)
     if robot is not None:
-        from .limits import limits_for
+        from ..limits import limits_for
 
         all_limits = limits_for(robot, limit_policy)
         scaled = tuple(n for n in robot.upper_body if n in names)

@@ -1,0 +1,7 @@
+"""``python -m retempo.cli``."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

@@ -1,0 +1,78 @@
+"""The public surface after the move into one-concept rooms (issue 17, items 3 and 5):
+functions no longer shadow modules, old module paths say where they went, and
+core errors carry what they are about as attributes."""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pytest
+
+import retempo
+from retempo import _core
+from retempo.errors import RetempoError
+
+
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ("retempo.scale", "retempo.scaling"),
+        ("retempo.retarget", "retempo.retargeting"),
+        ("retempo.robots", "retempo.robot"),
+        ("retempo.render", "retempo.physics.rendering"),
+        ("retempo.sim", "retempo.physics.simulation"),
+    ],
+)
+def test_an_old_module_path_names_the_new_one(old, new):
+    with pytest.raises(ModuleNotFoundError, match=f"it is now '{new}'"):
+        importlib.import_module(old)
+    importlib.import_module(new)
+
+
+def test_the_functions_are_functions_and_the_modules_are_packages():
+    for name in ("scale", "retarget", "render", "simulate", "robots"):
+        assert callable(getattr(retempo, name)) and not isinstance(
+            getattr(retempo, name), type(retempo)
+        )
+    for package in ("scaling", "retargeting", "physics", "robot", "perform", "batch", "cli"):
+        assert hasattr(importlib.import_module(f"retempo.{package}"), "__path__")
+
+
+def test_dir_lists_no_stray_names():
+    public = [n for n in dir(retempo) if not n.startswith("_")]
+    assert "annotations" not in public and "logging" not in public
+    assert set(retempo.__all__) <= set(dir(retempo))
+
+
+def test_a_core_error_carries_its_argument_and_index():
+    with pytest.raises(RetempoError, match=r"u\[1\] = 9 is outside the domain") as info:
+        _core.evaluate(np.zeros((5, 1)), 0.0, 1.0, np.array([0.5, 9.0]))
+    assert (info.value.arg, info.value.index, info.value.line) == ("u", 1, None)
+    with pytest.raises(RetempoError) as info:
+        _core.evaluate(np.zeros((5, 1)), 0.0, 1.0, np.array([0.5, np.nan, 1.0]))
+    assert (info.value.arg, info.value.index) == ("u", 1)
+
+
+def test_a_bad_mocap_file_error_carries_file_and_line(tmp_path):
+    path = tmp_path / "bad.bvh"
+    path.write_text("HIERARCHY\nROOT hips\n{\n  OFFSET 0 0 x\n}\n")
+    with pytest.raises(RetempoError, match=r"bad\.bvh: line 4: ") as info:
+        retempo.load_motion(path)
+    assert info.value.file == str(path) and info.value.line == 4
+
+
+def test_a_bad_skeleton_is_named_as_the_file_at_fault(tmp_path):
+    asf = tmp_path / "s.asf"
+    asf.write_text(":version 1.10\n:units\n  mass 1.0\n  length x\n")
+    amc = tmp_path / "m.amc"
+    amc.write_text(":FULLY-SPECIFIED\n:DEGREES\n1\nroot 0 0 0 0 0 0\n")
+    with pytest.raises(RetempoError) as info:
+        retempo.load_motion(amc, skeleton=asf, fps=120)
+    assert str(info.value).startswith(f"{asf}: line ")
+    assert info.value.file == str(asf) and info.value.line is not None
+
+
+def test_errors_raised_in_python_have_the_attributes_too():
+    err = RetempoError("speed: must be > 0")
+    assert (err.arg, err.index, err.file, err.line) == (None, None, None, None)
