@@ -5,6 +5,7 @@ core errors carry what they are about as attributes."""
 from __future__ import annotations
 
 import importlib
+import inspect
 
 import numpy as np
 import pytest
@@ -76,3 +77,45 @@ def test_a_bad_skeleton_is_named_as_the_file_at_fault(tmp_path):
 def test_errors_raised_in_python_have_the_attributes_too():
     err = RetempoError("speed: must be > 0")
     assert (err.arg, err.index, err.file, err.line) == (None, None, None, None)
+
+
+def test_limits_cross_into_the_core_validated_once():
+    lo, hi, vel = np.array([-1.0, -2.0]), np.array([1.0, 2.0]), np.array([3.0, 4.0])
+    limits = _core.Limits(lo, hi, vel)
+    assert limits.joints_count == 2 and limits.acceleration is None
+    half = limits.scaled_rates(0.5)
+    np.testing.assert_array_equal(half.velocity, [1.5, 2.0])
+    np.testing.assert_array_equal(half.lower, lo)
+    with pytest.raises(RetempoError, match="lower limit 1 rad is above upper") as info:
+        _core.Limits(np.array([1.0]), np.array([0.0]), np.array([1.0]))
+    assert info.value.arg == "limits"
+    with pytest.raises(RetempoError, match="velocity limit must be > 0"):
+        _core.Limits(lo, hi, np.array([3.0, 0.0]))
+    with pytest.raises(RetempoError, match="acceleration has length 1, expected 2"):
+        _core.Limits(lo, hi, vel, np.array([1.0]))
+    with pytest.raises(RetempoError, match="factor"):
+        limits.scaled_rates(1.5)
+
+
+def test_kernel_options_are_keyword_only():
+    params = inspect.signature(_core.scale_layers).parameters
+    options = {"rate", "oversample", "margin", "blend", "max_iterations", "fail_fast"}
+    assert {n for n, p in params.items() if p.kind is p.KEYWORD_ONLY} == options
+    # Left out, they take the core's defaults: one place, not repeated here.
+    assert all(params[n].default is None for n in options - {"rate", "fail_fast"})
+
+
+def test_a_problem_is_a_typed_record_that_reads_as_a_mapping():
+    p = retempo.Problem(
+        segment=3, beats=(3.0, 4.0), joint="RARM_JOINT1", kind="velocity", time=1.25,
+        beat=3.5, value=2.2, estimate=2.21, limit=2.0, in_blend=False,
+    )  # fmt: skip
+    assert p.kind == "velocity" and p["joint"] == "RARM_JOINT1"
+    assert dict(p)["limit"] == 2.0 and len(p) == 10 and "value" in p
+    with pytest.raises(KeyError):
+        p["nope"]
+    from retempo._io import plain
+
+    assert plain([p])[0]["beats"] == [3.0, 4.0]
+    err = retempo.InfeasibleError("infeasible", [p])
+    assert err.problems == [p]

@@ -349,7 +349,8 @@ def test_core_transition_check_matches_the_definition(seed, n, d, scale, acc):
         _lo_b, _hi_b, _vel, _acc = lo, hi, vel, am
 
     want = Performer._within(Limits(), g)  # type: ignore[arg-type]
-    got = _core.blend_within(t, 0.0, d, a, b, lo, hi, vel, am)
+    limits = _core.Limits(lo, hi, vel, am)
+    got = _core.blend_within(t, 0.0, d, a, b, limits)
     if want != got:
         # Only a sample within round-off of a bound may decide differently.
         q, v = g[0], g[1]
@@ -357,9 +358,9 @@ def test_core_transition_check_matches_the_definition(seed, n, d, scale, acc):
         assert near < 1e-6
     bad = [x.copy() for x in a]
     bad[1][n // 2, 0] = np.nan
-    assert not _core.blend_within(t, 0.0, d, bad, b, lo, hi, vel, am)
+    assert not _core.blend_within(t, 0.0, d, bad, b, limits)
     with pytest.raises(RetempoError):
-        _core.blend_within(t, 0.0, d, [x[:-1] for x in a], b, lo, hi, vel, am)
+        _core.blend_within(t, 0.0, d, [x[:-1] for x in a], b, limits)
 
 
 # ------------------------------------------------------------- robustness (issues 13, 19)

@@ -11,7 +11,7 @@ from ._core import __version__
 from ._moved import install as _install_moved
 from .beats import BeatGrid
 from .bspline import Hierarchy, UniformBSpline, fit, fit_hierarchy, quintic_alpha
-from .errors import InfeasibleError, RetempoError, RetempoWarning
+from .errors import InfeasibleError, Problem, RetempoError, RetempoWarning
 from .hookspecs import hookimpl
 from .keyposes import Keyposes
 from .limits import JointLimits, limits_for
@@ -36,6 +36,7 @@ __all__ = [
     "Keyposes",
     "Motion",
     "Performer",
+    "Problem",
     "Robot",
     "RetargetReport",
     "RetempoError",

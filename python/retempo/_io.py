@@ -28,7 +28,7 @@ import os
 import secrets
 import signal
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
 
@@ -199,7 +199,7 @@ def plain(value: Any) -> Any:
         return None
     if isinstance(value, (list, tuple)):
         return [plain(x) for x in value]
-    if isinstance(value, dict):
+    if isinstance(value, Mapping):
         return {k: plain(x) for k, x in value.items()}
     return value
 

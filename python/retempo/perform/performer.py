@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import _core
 from .._validate import FloatArray, as_float_array, check_finite, int_at_least, positive_scalar
 from ..errors import RetempoError
 from ..limits import JointLimits
@@ -135,8 +136,13 @@ class Performer(Tempo, Planning):
         self._pos_room = np.where(np.isfinite(span), POS_MARGIN * span, 0.0)
         # Transitions are convex combinations of two pieces' positions, each
         # within the range: only their velocity and acceleration are checked.
-        self._free_lo = np.full(len(plan.scaled), -np.inf)
-        self._free_hi = np.full(len(plan.scaled), np.inf)
+        free = np.full(len(plan.scaled), np.inf)
+        # Built once: the kernel's limits, those of plans that keep a share of
+        # the rates (per margin, see _make_plan) and the transitions' (their
+        # positions need none, see _transition_ok).
+        self._core_limits = _core.Limits(self._lo_b, self._hi_b, self._vel, self._acc)
+        self._kept_rates: dict[float, Any] = {}
+        self._transition_limits = _core.Limits(-free, free, self._vel, self._acc)
         # The hierarchy and reference, fitted once, exactly as scale() does.
         q = plan.source_columns()
         u_all = np.asarray(plan.source.to_beats(plan.trajectory.times), dtype=float)

@@ -71,14 +71,15 @@ class Planning:
         h0, h1 = u0 - shift, u1 - shift
         bounds = segment_boundaries(h0, h1, self._blend, self._per_beat)
         layers, origin, ref, ref_origin = self._window(h0, h1)
-        vel, acc, kernel_margin = self._vel, self._acc, margin
+        limits, kernel_margin = self._core_limits, margin
         if complete:
             # The kernel applies one margin to every limit: the velocity and
             # acceleration limits passed carry the plan's margin instead.
             kernel_margin = POS_MARGIN
-            keep = (1.0 - margin) / (1.0 - POS_MARGIN)
-            vel = self._vel * keep
-            acc = None if self._acc is None else self._acc * keep
+            limits = self._kept_rates.get(margin)
+            if limits is None:
+                keep = (1.0 - margin) / (1.0 - POS_MARGIN)
+                limits = self._kept_rates[margin] = self._core_limits.scaled_rates(keep)
         try:
             scaled = _core.scale_layers(
                 layers,
@@ -87,16 +88,13 @@ class Planning:
                 ref,
                 ref_origin,
                 self._ref_spacing,
-                self._lo_b,
-                self._hi_b,
-                vel,
-                acc,
+                limits,
                 bounds,
                 np.ascontiguousarray(times),
-                self.rate,
-                self._oversample,
-                kernel_margin,
-                self._blend,
+                rate=self.rate,
+                oversample=self._oversample,
+                margin=kernel_margin,
+                blend=self._blend,
                 # An infeasible plan is degraded from its complete search.
                 fail_fast=not complete,
             )
@@ -216,9 +214,7 @@ class Planning:
         (spacing at most ``1 / (rate * check_oversample)``, from its start to
         its end), given both pieces' derivatives there."""
         # The blend and its check in one pass in the core (as _within would).
-        return _core.blend_within(
-            t, trial.t0, trial.d, old, new, self._free_lo, self._free_hi, self._vel, self._acc
-        )
+        return _core.blend_within(t, trial.t0, trial.d, old, new, self._transition_limits)
 
     def _agree(self, old: list[FloatArray], new: list[FloatArray]) -> bool:
         """Whether two pieces sampled over a transition are the same motion

@@ -13,7 +13,7 @@ import numpy as np
 from .._io import plain
 from .._validate import FloatArray, as_float_array, check_finite
 from ..beats import BeatGrid
-from ..errors import RetempoError
+from ..errors import Problem, RetempoError
 from ..trajectory import JointTrajectory, atomic_write_text
 from .plan import Plan
 
@@ -42,7 +42,7 @@ class ScaleReport:
     of the detail that is really there survives."""
     adjustments: list[dict[str, Any]] = field(default_factory=list)
     """Clamps, stretches and attenuations made by the policy."""
-    problems: list[dict[str, Any]] = field(default_factory=list)
+    problems: list[Problem] = field(default_factory=list)
     """(segment, joint) pairs no weighting could make feasible: where the
     weight search's result breaks a limit, verified exactly (value reached
     and limit). With ``"degrade"`` these were then attenuated (see

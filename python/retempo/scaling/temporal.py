@@ -56,7 +56,7 @@ from .._interp import interp_rows
 from .._validate import FloatArray, int_in_range, positive_scalar
 from ..beats import BeatGrid
 from ..bspline import Hierarchy
-from ..errors import InfeasibleError, RetempoError
+from ..errors import InfeasibleError, Problem, RetempoError
 from ..limits import JointLimits
 from ..trajectory import JointTrajectory
 from .decomposition import (
@@ -108,7 +108,8 @@ def _room(lim: JointLimits, margin: float) -> FloatArray:
     return np.where(np.isfinite(span), ROOM * span, 0.0)
 
 
-def _run_kernel(dec: Decomposition, lim, bounds, target, plan, opts):
+def _run_kernel(dec: Decomposition, lim: Any, bounds, target, plan, opts):
+    """The kernel's run; ``lim`` is the ``_core.Limits`` built once per :func:`scale`."""
     return _core.scale_layers(
         dec.layers,
         dec.hierarchy.origin,
@@ -116,16 +117,13 @@ def _run_kernel(dec: Decomposition, lim, bounds, target, plan, opts):
         dec.reference,
         dec.reference_origin,
         dec.reference_spacing,
-        np.ascontiguousarray(lim.lower),
-        np.ascontiguousarray(lim.upper),
-        np.ascontiguousarray(lim.velocity),
-        None if lim.acceleration is None else np.ascontiguousarray(lim.acceleration),
+        lim,
         bounds,
         np.ascontiguousarray(target.times),
-        plan.rate,
-        opts["oversample"],
-        opts["margin"],
-        opts["blend"],
+        rate=plan.rate,
+        oversample=opts["oversample"],
+        margin=opts["margin"],
+        blend=opts["blend"],
     )
 
 
@@ -373,6 +371,13 @@ def scale(
         limit_policy=limit_policy,
     )
     lim = plan.limits
+    # Validated once for every kernel run (the stretch rounds keep the limits).
+    kernel_limits = _core.Limits(
+        np.ascontiguousarray(lim.lower),
+        np.ascontiguousarray(lim.upper),
+        np.ascontiguousarray(lim.velocity),
+        None if lim.acceleration is None else np.ascontiguousarray(lim.acceleration),
+    )
     # The source motion of the scaled joints (re-resolving for a stretch
     # keeps both): the fit works on a copy kept inside the range, keyposes
     # are measured against this one.
@@ -427,7 +432,7 @@ def scale(
     opts = {"oversample": oversample, "margin": float(margin), "blend": blend}
     sweeps = 0
     target = plan.target
-    scaled = _run_kernel(dec, lim, bounds, target, plan, opts)
+    scaled = _run_kernel(dec, kernel_limits, bounds, target, plan, opts)
     sweeps += scaled.iterations
     if policy == "stretch":
         for _round in range(12):
@@ -455,7 +460,7 @@ def scale(
                     rate=rate,
                     limit_policy=limit_policy,
                 )
-                trial_scaled = _run_kernel(dec, lim, bounds, trial, trial_plan, opts)
+                trial_scaled = _run_kernel(dec, kernel_limits, bounds, trial, trial_plan, opts)
             except RetempoError as err:
                 # A stretch too abrupt for a monotone warp: stop stretching
                 # here and let the degrade step finish the job.
@@ -473,12 +478,18 @@ def scale(
             )
     problems = scaled.problems()
     details = [
-        {
-            "segment": int(s),
-            "beats": (float(bounds[s]), float(bounds[s + 1])),
-            "joint": plan.scaled[j],
-            **info,
-        }
+        Problem(
+            segment=int(s),
+            beats=(float(bounds[s]), float(bounds[s + 1])),
+            joint=plan.scaled[j],
+            kind=str(info["kind"]),
+            time=float(info["time"]),
+            beat=float(info["beat"]),
+            value=float(info["value"]),
+            estimate=float(info["estimate"]),
+            limit=float(info["limit"]),
+            in_blend=bool(info["in_blend"]),
+        )
         for s, j, info in problems
     ]
     exact = _exact(scaled)

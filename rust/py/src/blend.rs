@@ -4,7 +4,7 @@ use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2, PyUntyped
 use pyo3::prelude::*;
 use retempo_core as core;
 
-use crate::limits::limits;
+use crate::limits::PyLimits;
 use crate::{slice, slice as contiguous, slice2 as contiguous2, to_py, RetempoError};
 
 /// The quintic blend of Eq. 17 (or its nu-th derivative) at every x.
@@ -24,8 +24,7 @@ fn quintic_alpha<'py>(
 /// `[t0, t0 + d]`, given both pieces' derivatives on the uniform grid `t`,
 /// keeps the limits in continuous time (`retempo_core::blend`).
 #[pyfunction]
-#[pyo3(signature = (t, t0, d, a, b, lower, upper, velocity, acceleration=None))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (t, t0, d, a, b, limits))]
 fn blend_within<'py>(
     py: Python<'py>,
     t: PyReadonlyArray1<'py, f64>,
@@ -33,12 +32,9 @@ fn blend_within<'py>(
     d: f64,
     a: Vec<PyReadonlyArray2<'py, f64>>,
     b: Vec<PyReadonlyArray2<'py, f64>>,
-    lower: PyReadonlyArray1<'py, f64>,
-    upper: PyReadonlyArray1<'py, f64>,
-    velocity: PyReadonlyArray1<'py, f64>,
-    acceleration: Option<PyReadonlyArray1<'py, f64>>,
+    limits: PyRef<'py, PyLimits>,
 ) -> PyResult<bool> {
-    let joints = lower.len();
+    let joints = limits.joints();
     let n = t.len();
     fn rows<'a>(
         name: &str,
@@ -60,7 +56,7 @@ fn blend_within<'py>(
             .collect()
     }
     let (ga, gb) = (rows("a", &a, n, joints)?, rows("b", &b, n, joints)?);
-    let lim = limits(&lower, &upper, &velocity, acceleration.as_ref())?;
+    let lim = limits.view();
     let tt = contiguous("t", &t)?;
     py.detach(|| retempo_core::blend::blend_within(tt, t0, d, &ga, &gb, joints, &lim))
         .map_err(to_py)

@@ -118,6 +118,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     spline::register(m)?;
     fit::register(m)?;
+    limits::register(m)?;
     blend::register(m)?;
     warp::register(m)?;
     mocap::register(m)?;

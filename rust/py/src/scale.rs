@@ -9,7 +9,7 @@ use pyo3::types::PyDict;
 use retempo_core::scale::{self, Curve, Options, Scaled, Status};
 use retempo_core::{Grid, TimeWarp};
 
-use crate::limits::limits;
+use crate::limits::PyLimits;
 use crate::{pooled, slice as contiguous, slice2 as contiguous2, to_py, RetempoError};
 
 fn grid(arg: &str, origin: f64, spacing: f64, rows: usize) -> PyResult<Grid> {
@@ -60,52 +60,6 @@ impl PyScaled {
         py.detach(|| self.inner.evaluate_orders(t, orders, &mut out))
             .map_err(to_py)?;
         out.into_pyarray(py).reshape([orders, t.len(), jn])
-    }
-
-    /// (max position excursion [rad], max |v|/v_max, max |a|/a_max or None)
-    /// of the output at times `tau` [s].
-    #[pyo3(signature = (tau, lower, upper, velocity, acceleration=None))]
-    fn extremes<'py>(
-        &self,
-        py: Python<'py>,
-        tau: PyReadonlyArray1<'py, f64>,
-        lower: PyReadonlyArray1<'py, f64>,
-        upper: PyReadonlyArray1<'py, f64>,
-        velocity: PyReadonlyArray1<'py, f64>,
-        acceleration: Option<PyReadonlyArray1<'py, f64>>,
-    ) -> PyResult<(f64, f64, Option<f64>)> {
-        let limits = limits(&lower, &upper, &velocity, acceleration.as_ref())?;
-        let t = contiguous("tau", &tau)?;
-        py.detach(|| self.inner.extremes(t, &limits)).map_err(to_py)
-    }
-
-    /// `extremes` on the dense times `tau`, and the positions at every
-    /// `every`-th of them, (ceil(len(tau) / every), joints), from the same pass.
-    #[pyo3(signature = (tau, every, lower, upper, velocity, acceleration=None))]
-    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
-    fn extremes_sampling<'py>(
-        &self,
-        py: Python<'py>,
-        tau: PyReadonlyArray1<'py, f64>,
-        every: usize,
-        lower: PyReadonlyArray1<'py, f64>,
-        upper: PyReadonlyArray1<'py, f64>,
-        velocity: PyReadonlyArray1<'py, f64>,
-        acceleration: Option<PyReadonlyArray1<'py, f64>>,
-    ) -> PyResult<(f64, f64, Option<f64>, Bound<'py, PyArray2<f64>>)> {
-        let limits = limits(&lower, &upper, &velocity, acceleration.as_ref())?;
-        let t = contiguous("tau", &tau)?;
-        let jn = self.inner.n_joints();
-        let rows = if every == 0 {
-            0
-        } else {
-            t.len().div_ceil(every)
-        };
-        let mut out = retempo_core::pool::take_any(rows * jn);
-        let (p, v, a) = py
-            .detach(|| self.inner.extremes_sampling(t, &limits, every, &mut out))
-            .map_err(to_py)?;
-        Ok((p, v, a, pooled(py, out, rows, jn)?))
     }
 
     /// Detail level per segment and joint, (segments, joints), in [0, levels].
@@ -210,11 +164,13 @@ impl PyScaled {
     }
 }
 
-/// Runs the per-segment, per-joint weight search of Sec. III-B.
+/// Runs the per-segment, per-joint weight search of Sec. III-B. The options
+/// after `*` are keyword-only; left out (None), they take the core's
+/// defaults (`retempo_core::scale::Options::new`).
 #[pyfunction]
 #[pyo3(signature = (layers, origin, spacing, reference, reference_origin, reference_spacing,
-    lower, upper, velocity, acceleration, boundaries, beat_times, rate, oversample=4,
-    margin=1e-6, blend=0.25, max_iterations=100, fail_fast=false))]
+    limits, boundaries, beat_times, *, rate, oversample=None, margin=None, blend=None,
+    max_iterations=None, fail_fast=false))]
 #[allow(clippy::too_many_arguments)]
 fn scale_layers<'py>(
     py: Python<'py>,
@@ -224,17 +180,14 @@ fn scale_layers<'py>(
     reference: PyReadonlyArray2<'py, f64>,
     reference_origin: f64,
     reference_spacing: f64,
-    lower: PyReadonlyArray1<'py, f64>,
-    upper: PyReadonlyArray1<'py, f64>,
-    velocity: PyReadonlyArray1<'py, f64>,
-    acceleration: Option<PyReadonlyArray1<'py, f64>>,
+    limits: PyRef<'py, PyLimits>,
     boundaries: PyReadonlyArray1<'py, f64>,
     beat_times: PyReadonlyArray1<'py, f64>,
     rate: f64,
-    oversample: usize,
-    margin: f64,
-    blend: f64,
-    max_iterations: usize,
+    oversample: Option<usize>,
+    margin: Option<f64>,
+    blend: Option<f64>,
+    max_iterations: Option<usize>,
     fail_fast: bool,
 ) -> PyResult<PyScaled> {
     let joints = reference.shape()[1];
@@ -269,14 +222,14 @@ fn scale_layers<'py>(
         )?,
         coefficients: contiguous2("reference", &reference)?,
     };
-    let limits = limits(&lower, &upper, &velocity, acceleration.as_ref())?;
+    let limits = limits.view();
     let bounds = contiguous("boundaries", &boundaries)?;
     let times = contiguous("beat_times", &beat_times)?;
     let mut options = Options::new(rate);
-    options.oversample = oversample;
-    options.margin = margin;
-    options.blend = blend;
-    options.max_iterations = max_iterations;
+    options.oversample = oversample.unwrap_or(options.oversample);
+    options.margin = margin.unwrap_or(options.margin);
+    options.blend = blend.unwrap_or(options.blend);
+    options.max_iterations = max_iterations.unwrap_or(options.max_iterations);
     options.fail_fast = fail_fast;
     let inner = py
         .detach(|| {
