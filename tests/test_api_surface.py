@@ -119,3 +119,32 @@ def test_a_problem_is_a_typed_record_that_reads_as_a_mapping():
     assert plain([p])[0]["beats"] == [3.0, 4.0]
     err = retempo.InfeasibleError("infeasible", [p])
     assert err.problems == [p]
+
+
+def test_the_shipped_strategies_and_check_work_on_a_real_run():
+    from hypothesis import given, settings
+
+    from retempo import testing as rt
+
+    @settings(max_examples=3, deadline=None)
+    @given(rt.dances(max_joints=2), rt.speeds(1.0, 1.5), st_data())
+    def run(dance, speed, data):
+        traj, grid = dance
+        limits = data.draw(rt.joint_limits(traj, speed))
+        target = data.draw(rt.target_grids(grid, speed))
+        try:
+            result = retempo.scale(traj, grid, target_beats=target, limits=limits, rate=100)
+        except RetempoError as exc:  # a tempo step too abrupt for a monotone warp
+            assert "time warp is not increasing" in str(exc)
+            return
+        rt.assert_within_limits(result, limits)
+
+    run()
+    with pytest.raises(RetempoError, match="tempo: must be one of"):
+        rt.target_grid(retempo.BeatGrid([0.0, 1.0, 2.0]), 1.0, "swing")
+
+
+def st_data():
+    from hypothesis import strategies as st
+
+    return st.data()

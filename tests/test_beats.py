@@ -12,17 +12,10 @@ from hypothesis import strategies as st
 
 import retempo
 from retempo import BeatGrid, RetempoError, beats
+from retempo import testing as rt
 from retempo.examples import synthetic_dance
 
-
-@st.composite
-def grids(draw: st.DrawFn) -> BeatGrid:
-    n = draw(st.integers(2, 40))
-    intervals = draw(
-        st.lists(st.floats(0.05, 5.0, allow_nan=False), min_size=n - 1, max_size=n - 1)
-    )
-    start = draw(st.floats(-100.0, 100.0, allow_nan=False))
-    return BeatGrid(start + np.concatenate([[0.0], np.cumsum(intervals)]))
+grids = rt.beat_grids
 
 
 @given(grids(), st.lists(st.floats(-1.0, 1.0), min_size=1, max_size=30))

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 import retempo
 from retempo import Performer
+from retempo import testing as rt
 from retempo.errors import InfeasibleError, RetempoError
 from retempo.scaling.temporal import POLICIES
 
@@ -24,49 +25,8 @@ DENSE = 64
 KINDS = ("position", "velocity", "acceleration")
 
 
-def _motion(seed: int, joints: int, beats: int, bpm: float, t0: float, fmax: float):
-    rng = np.random.default_rng(seed)
-    period = 60.0 / bpm
-    rate = 100.0
-    t = t0 + np.arange(0.0, beats * period + 1e-9, 1.0 / rate)
-    q = np.zeros((t.size, joints))
-    for j in range(joints):
-        for _ in range(2):
-            f = rng.uniform(0.2, fmax)
-            q[:, j] += rng.uniform(0.1, 0.6) * np.sin(2 * np.pi * f * (t - t0) + rng.uniform(0, 6))
-    names = [f"j{j}" for j in range(joints)]
-    traj = retempo.JointTrajectory(q, names, times=t)
-    grid = retempo.BeatGrid(t0 + period * np.arange(beats + 1))
-    return traj, grid, q
-
-
 def _naive_peak(q: np.ndarray, rate: float = 100.0) -> np.ndarray:
     return np.abs(np.diff(q, axis=0)).max(axis=0) * rate + 1e-6
-
-
-def _dense_extremes(result, limits):
-    t = result.trajectory.times
-    dense = np.linspace(t[0], t[-1], (t.size - 1) * DENSE + 1)
-    cols = [result.joint_names.index(n) for n in limits.names]
-    q = result.evaluate(dense, 0)[:, cols]
-    v = result.evaluate(dense, 1)[:, cols]
-    a = result.evaluate(dense, 2)[:, cols]
-    return q, v, a
-
-
-def _assert_holds(result, limits):
-    q, v, a = _dense_extremes(result, limits)
-    span = limits.upper - limits.lower
-    assert np.all(q <= limits.upper + 1e-12 * span + 1e-12)
-    assert np.all(q >= limits.lower - 1e-12 * span - 1e-12)
-    assert np.all(np.abs(v) <= limits.velocity * (1 + 1e-9)), np.abs(v).max(axis=0)
-    if limits.acceleration is not None:
-        assert np.all(np.abs(a) <= limits.acceleration * (1 + 1e-9)), np.abs(a).max(axis=0)
-    rep = result.report
-    # The report's maxima are exact: never below what a dense grid sees.
-    assert rep.max_velocity_ratio >= np.max(np.abs(v) / limits.velocity) * (1 - 1e-9)
-    if limits.acceleration is not None:
-        assert rep.max_acceleration_ratio >= np.max(np.abs(a) / limits.acceleration) * (1 - 1e-9)
 
 
 problems = st.fixed_dictionaries(
@@ -89,28 +49,12 @@ problems = st.fixed_dictionaries(
 )
 
 
-def _target(grid, speed, tempo, rng):
-    times = grid.times
-    d = np.diff(times) / speed
-    if tempo == "step":
-        d[d.size // 2 :] *= 0.85
-    elif tempo == "ramp":
-        d *= np.linspace(1.0, 0.75, d.size)
-    elif tempo == "jitter":
-        d *= 1 + rng.uniform(-0.05, 0.05, d.size)
-    return retempo.BeatGrid(times[0] / speed + np.concatenate([[0.0], np.cumsum(d)]))
-
-
 @given(problems)
 def test_every_policy_respects_the_limits_or_gives_true_reasons(p):
-    traj, grid, q = _motion(p["seed"], p["joints"], p["beats"], p["bpm"], p["t0"], p["fmax"])
-    rng = np.random.default_rng(p["seed"] + 1)
-    peak = _naive_peak(q) * p["speed"]
-    lo, hi = q.min(axis=0), q.max(axis=0)
-    cut = p["pcut"] * (hi - lo)
-    acc = None if p["afrac"] is None else p["afrac"] * 40.0 * peak
-    limits = retempo.JointLimits(traj.joint_names, lo + cut, hi - cut, p["vfrac"] * peak, acc)
-    target = _target(grid, p["speed"], p["tempo"], rng)
+    traj, grid = rt.dance(p["seed"], p["joints"], p["beats"], p["bpm"], p["t0"], p["fmax"])
+    acc = None if p["afrac"] is None else p["afrac"] * p["speed"]
+    limits = rt.limits_for(traj, p["vfrac"] * p["speed"], acc, p["pcut"])
+    target = rt.target_grid(grid, p["speed"], p["tempo"], p["seed"] + 1)
     kw = dict(target_beats=target, limits=limits, rate=p["rate"], oversample=p["oversample"])
     try:
         result = retempo.scale(traj, grid, policy=p["policy"], **kw)
@@ -133,7 +77,7 @@ def test_every_policy_respects_the_limits_or_gives_true_reasons(p):
         assert "time warp is not increasing" in str(exc), exc
         return
     assert result.report.feasible
-    _assert_holds(result, limits)
+    rt.assert_within_limits(result, limits, DENSE)
 
 
 @given(
@@ -144,13 +88,14 @@ def test_every_policy_respects_the_limits_or_gives_true_reasons(p):
 def test_plainly_feasible_input_never_fails(seed, bpm, t0):
     """Speed <= 1, the velocity limit at twice the motion's own peak and half
     its range to spare: the strict policy finds it feasible."""
-    traj, grid, q = _motion(seed, 2, 6, bpm, t0, 1.5)
+    traj, grid = rt.dance(seed, 2, 6, bpm, t0, 1.5)
+    q = traj.positions
     lo, hi = q.min(axis=0), q.max(axis=0)
     room = 0.5 * (hi - lo) + 1e-3
     limits = retempo.JointLimits(traj.joint_names, lo - room, hi + room, 2 * _naive_peak(q))
     result = retempo.scale(traj, grid, speed=1.0, limits=limits, rate=100, policy="error")
     assert result.report.feasible and not result.report.degraded
-    _assert_holds(result, limits)
+    rt.assert_within_limits(result, limits, DENSE)
 
 
 @given(
@@ -163,7 +108,8 @@ def test_plainly_feasible_input_never_fails(seed, bpm, t0):
 def test_performer_keeps_the_limits_under_jitter_dropouts_and_duplicates(
     seed, jitter, drop, dup, acc
 ):
-    traj, grid, q = _motion(seed, 2, 8, 120.0, 0.0, 1.2)
+    traj, grid = rt.dance(seed, 2, 8, 120.0, 0.0, 1.2)
+    q = traj.positions
     rng = np.random.default_rng(seed)
     peak = _naive_peak(q)
     a = 60.0 * peak if acc else None
@@ -207,7 +153,7 @@ def test_performer_keeps_the_limits_under_jitter_dropouts_and_duplicates(
 
 
 def test_bad_arguments_are_named():
-    traj, grid, q = _motion(1, 1, 6, 120.0, 0.0, 1.0)
+    traj, grid = rt.dance(1, 1, 6, 120.0, 0.0, 1.0)
     limits = retempo.JointLimits(traj.joint_names, [-2.0], [2.0], [10.0])
     kw = dict(limits=limits, rate=100)
     for bad, word in [

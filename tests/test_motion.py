@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 
 import retempo
 from retempo import Motion, RetempoError, RetempoWarning, _core, load_motion
+from retempo import testing as rt
 
 INCH = 0.0254
 
@@ -516,29 +517,7 @@ def test_resample(take_05_09: Motion) -> None:
     )
 
 
-@st.composite
-def motions(draw: st.DrawFn) -> Motion:
-    n_joints = draw(st.integers(1, 6))
-    n_frames = draw(st.integers(1, 5))
-    parents = [-1] + [draw(st.integers(0, j - 1)) for j in range(1, n_joints)]
-    floats = st.floats(-1.0, 1.0)
-    offsets = np.array(
-        draw(st.lists(st.tuples(floats, floats, floats), min_size=n_joints, max_size=n_joints))
-    )
-    seed = draw(st.integers(0, 2**31))
-    rng = np.random.default_rng(seed)
-    rot = Rotation.random(n_frames * n_joints, random_state=seed).as_quat()
-    return Motion(
-        [f"j{k}" for k in range(n_joints)],
-        parents,
-        offsets,
-        rot.reshape(n_frames, n_joints, 4),
-        rng.normal(size=(n_frames, 3)),
-        fps=draw(st.sampled_from([24.0, 60.0, 120.0])),
-        end_site_names=["tip"],
-        end_site_parents=[n_joints - 1],
-        end_site_offsets=[[0.0, 0.1, 0.0]],
-    )
+motions = rt.motions
 
 
 @given(motions())
