@@ -148,3 +148,31 @@ def st_data():
     from hypothesis import strategies as st
 
     return st.data()
+
+
+def test_on_infeasible_is_policy_under_a_clearer_name():
+    from retempo.examples import synthetic_dance
+
+    dance = synthetic_dance(n_joints=2, n_beats=8, bpm=110.0, fps=60.0)
+    traj = retempo.JointTrajectory(dance.positions, dance.joint_names, rate=dance.fps)
+    peak = np.abs(np.gradient(dance.positions, 1 / dance.fps, axis=0)).max(axis=0)
+    lim = retempo.JointLimits(dance.joint_names, [-3, -3], [3, 3], 0.5 * peak)
+    kw = dict(speed=1.5, limits=lim, rate=60, keyposes=dance.keypose_beats)
+    a = retempo.scale(traj, dance.beats, policy="clamp", **kw)
+    b = retempo.scale(traj, dance.beats, on_infeasible="clamp", **kw)
+    np.testing.assert_array_equal(a.trajectory.positions, b.trajectory.positions)
+    with pytest.raises(RetempoError, match="disagrees with policy='stretch'"):
+        retempo.scale(traj, dance.beats, policy="stretch", on_infeasible="clamp", **kw)
+    with pytest.raises(RetempoError, match="policy: must be one of"):
+        retempo.scale(traj, dance.beats, on_infeasible="maybe", **kw)
+
+
+def test_motion_and_trajectory_spell_times_and_index_alike():
+    quats = np.tile([0.0, 0.0, 0.0, 1.0], (4, 2, 1))
+    m = retempo.Motion(["hips", "spine"], [-1, 0], np.eye(3)[:2], quats, np.zeros((4, 3)), 60.0)
+    np.testing.assert_allclose(m.times, np.arange(4) / 60.0)
+    assert m.index("spine") == 1
+    with pytest.warns(DeprecationWarning, match="Motion.times"):
+        np.testing.assert_array_equal(m.frame_times, m.times)
+    with pytest.warns(DeprecationWarning, match="Motion.index"):
+        assert m.joint_index("hips") == 0

@@ -48,8 +48,8 @@ def test_salsa_partners_get_one_tempo(cmu: Path, k: int) -> None:
     assert ratio(beats.motion_tempo(leader), beats.motion_tempo(follower)) <= 1.03
     # Both grids cover the take.
     for m, g in ((leader, a), (follower, b)):
-        assert g.times[0] - m.frame_times[0] < 60 / g.bpm() + 1e-9
-        assert m.frame_times[-1] - g.times[-1] < 60 / g.bpm() + 1e-9
+        assert g.times[0] - m.times[0] < 60 / g.bpm() + 1e-9
+        assert m.times[-1] - g.times[-1] < 60 / g.bpm() + 1e-9
 
 
 def test_repeats_of_a_phrase_get_one_level(cmu: Path) -> None:

@@ -206,7 +206,7 @@ def repeats(shared):  # type: ignore[no-untyped-def]
     out = {}
     for name in ("05_09", "05_10"):
         m = retempo.load_motion(cmu / f"{name}.amc", skeleton=cmu / "05.asf", fps=120)
-        out[name] = (m.log_angles(), m.frame_times, retempo.beats.from_motion(m))
+        out[name] = (m.log_angles(), m.times, retempo.beats.from_motion(m))
     return out
 
 

@@ -266,7 +266,7 @@ def test_acclaim_metadata(take_05_09: Motion, cmu: Path) -> None:
     assert m.joint_names == ["root", *sk["order"]]
     assert m.fps == 120 and m.n_frames == 1143
     assert m.duration == pytest.approx(1143 / 120)
-    assert np.allclose(m.frame_times[:3], [0, 1 / 120, 2 / 120])
+    assert np.allclose(m.times[:3], [0, 1 / 120, 2 / 120])
     for j, name in enumerate(m.joint_names[1:], start=1):
         assert m.joint_names[m.parents[j]] == sk["parent"][name]
     assert m.parents[0] == -1
@@ -464,8 +464,8 @@ def test_bvh_and_acclaim_agree_on_the_same_take(take_05_09: Motion, bvh_05_09: M
     n = min(a.n_frames, bvh_05_09.n_frames)
     pa, pb = a.positions()[:n], bvh_05_09.positions()[:n]
     for ja, jb in (("lhand", "CC_Base_L_Hand"), ("rfoot", "CC_Base_R_Foot")):
-        da = pa[:, a.joint_index(ja)] - pa[:, 0]
-        db = pb[:, bvh_05_09.joint_index(jb)] - pb[:, 0]
+        da = pa[:, a.index(ja)] - pa[:, 0]
+        db = pb[:, bvh_05_09.index(jb)] - pb[:, 0]
         for k in range(3):
             assert np.corrcoef(da[:, k], db[:, k])[0, 1] > 0.9
 
@@ -485,7 +485,7 @@ def test_slice_keeps_times_and_frames(take_05_09: Motion) -> None:
     m = take_05_09
     s = m.slice(2.0, 3.0)
     assert s.n_frames == 120
-    assert s.frame_times[0] == pytest.approx(2.0)
+    assert s.times[0] == pytest.approx(2.0)
     np.testing.assert_array_equal(s.rotations, m.rotations[240:360])
     np.testing.assert_array_equal(s.root_positions, m.root_positions[240:360])
     assert s.slice(2.5, None).n_frames == 60

@@ -99,7 +99,7 @@ def _human_geometry(motion: Motion, name_map: dict[str, str]) -> dict[str, np.nd
     """The same angles [deg] for the human: upper arm shoulder -> elbow, forearm
     elbow -> wrist, spine hips -> neck base."""
     p = motion.positions()
-    j = {role: motion.joint_index(name) for role, name in name_map.items()}
+    j = {role: motion.index(name) for role, name in name_map.items()}
     spine_v = p[:, j["neck"]] - p[:, j["hips"]]
     bend, spine = [], []
     for s in SIDES:
@@ -140,7 +140,7 @@ def test_cmu_trajectory_contract(cmu_09, robots, cmu_results, name):
     assert isinstance(report, RetargetReport)
     assert traj.joint_names == robot.joint_names
     assert traj.n_frames == cmu_09.n_frames
-    np.testing.assert_allclose(traj.times, cmu_09.frame_times, atol=1e-12)
+    np.testing.assert_allclose(traj.times, cmu_09.times, atol=1e-12)
     assert traj.rate == pytest.approx(cmu_09.fps)
     q = traj.positions
     lo, hi = np.asarray(robot.limits.lower), np.asarray(robot.limits.upper)
@@ -215,7 +215,7 @@ def _human_arm_speed(motion: Motion, side: str, window: float) -> np.ndarray:
 
     cmu = DEFAULT_NAME_MAPS["cmu"]
     p = motion.positions()
-    s, e, w = (p[:, motion.joint_index(cmu[f"{side}_{k}"])] for k in ("shoulder", "elbow", "wrist"))
+    s, e, w = (p[:, motion.index(cmu[f"{side}_{k}"])] for k in ("shoulder", "elbow", "wrist"))
     speed = np.zeros(motion.n_frames - 1)
     for a, b in ((s, e), (e, w)):
         v = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
@@ -308,7 +308,7 @@ def test_name_map_option(cmu_09, robots):
     short = cmu_09.slice(2.0, 3.0)
     robot = robots["hrp2"]
     expected = retempo.retarget(short, robot)
-    np.testing.assert_allclose(expected.times, short.frame_times)
+    np.testing.assert_allclose(expected.times, short.times)
     motion = _renamed(short, {"lradius": "LeftElbowJoint"})
     with pytest.raises(RetempoError, match=r"lradius.*name_map"):
         retempo.retarget(motion, robot)

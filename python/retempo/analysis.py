@@ -46,14 +46,23 @@ def _frame_times(name: str, times: Any, frames: int) -> FloatArray:
     return t
 
 
+def motion_times(data: Any) -> Any:
+    """A motion's frame times: ``.times``, or the older ``.frame_times`` of a
+    motion-like object written for earlier versions (a method or a value)."""
+    times = getattr(data, "times", None)
+    if times is None:
+        times = data.frame_times
+    return times() if callable(times) else times
+
+
 def _samples(data: Any, name: str) -> tuple[FloatArray, FloatArray]:
     """Like :func:`motion_samples`, but values keep their trailing axes
     (``(frames, joints)`` or ``(frames, joints, dim)``; 1-D values become
     ``(frames, 1)``)."""
     if isinstance(data, tuple) and len(data) == 2:
         values, times = data
-    elif hasattr(data, "frame_times") and hasattr(data, "log_angles"):
-        times = data.frame_times() if callable(data.frame_times) else data.frame_times
+    elif hasattr(data, "log_angles"):
+        times = motion_times(data)
         values = data.log_angles()
     elif hasattr(data, "times") and hasattr(data, "positions"):
         times = data.times
@@ -61,7 +70,7 @@ def _samples(data: Any, name: str) -> tuple[FloatArray, FloatArray]:
     else:
         raise RetempoError(
             f"{name}: expected (values, frame_times), a joint trajectory (.times, .positions) "
-            f"or a motion (.frame_times, .log_angles()), got {type(data).__name__}"
+            f"or a motion (.times, .log_angles()), got {type(data).__name__}"
         )
     v = as_float_array(f"{name} values", values, (1, 2, 3))
     if v.ndim == 1:
@@ -389,7 +398,7 @@ def joint_speed(data: Any, name: str = "data") -> tuple[FloatArray, FloatArray]:
 
     ``data`` is anything :func:`motion_samples` accepts; for a motion with a
     ``positions()`` method and ``parents`` (world joint positions), pass
-    ``(motion.positions()[:, leaves], motion.frame_times)`` to get end-effector
+    ``(motion.positions()[:, leaves], motion.times)`` to get end-effector
     speed in [m/s].
     """
     values, times = motion_samples(data, name)
@@ -409,8 +418,8 @@ def joint_speeds(data: Any, name: str = "data") -> tuple[FloatArray, FloatArray]
     1-D joints, the absolute velocity). Velocities are central differences.
     """
     positions = getattr(data, "positions", None)
-    if callable(positions) and hasattr(data, "frame_times"):
-        ft = data.frame_times() if callable(data.frame_times) else data.frame_times
+    if callable(positions) and hasattr(data, "log_angles"):
+        ft = motion_times(data)
         values = as_float_array(f"{name} positions()", positions(), 3)
         check_finite(f"{name} positions()", values)
         times = _frame_times(f"{name} frame_times", ft, values.shape[0])

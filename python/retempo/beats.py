@@ -497,7 +497,7 @@ def from_motion(
     Args:
         data: ``(values (frames, joints[, dim]), frame_times [s])``, an object
             with ``.times`` and ``.positions`` (joint trajectory), or a motion
-            with ``.frame_times`` and ``.positions()`` or ``.log_angles()``.
+            with ``.times`` (or ``.frame_times``) and ``.positions()`` or ``.log_angles()``.
         bpm_range: Tempi the result may have, in beats per minute.
         threshold, percentile: Stop detection (relative level and percentile).
         smooth: Gaussian smoothing of the joint speeds [s].

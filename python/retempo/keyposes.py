@@ -91,7 +91,7 @@ def detect(data: Any, method: str | None = None, *, beats: Any = None, **options
     """Keyposes of ``data`` by the detector ``method`` (see :func:`methods`).
 
     Args:
-        data: A motion (``.frame_times``, ``.log_angles()``), a joint trajectory
+        data: A motion (``.times``, ``.log_angles()``), a joint trajectory
             (``.times``, ``.positions``), ``(array, frame_times)``, or for
             ``"variance-minima"`` a list of takes ``(angles, frame_times, BeatGrid)``.
         method: Detector name; default ``"variance-minima"`` for a list of takes,
@@ -120,7 +120,7 @@ def _signal(data: Any, signal: str) -> tuple[FloatArray, FloatArray]:
     if signal not in ("auto", "angles", "positions"):
         raise RetempoError(f"signal: must be 'auto', 'angles' or 'positions', got {signal!r}")
     positions = getattr(data, "positions", None)
-    world = callable(positions) and hasattr(data, "frame_times")
+    world = callable(positions) and hasattr(data, "log_angles")
     if signal == "positions" and not world:
         raise RetempoError("signal='positions' needs a motion with a positions() method")
     if world and signal != "angles":
@@ -132,8 +132,7 @@ def _signal(data: Any, signal: str) -> tuple[FloatArray, FloatArray]:
             leaves = [j for j in range(pos.shape[1]) if j not in has_child]
             if leaves:
                 pos = pos[:, leaves]
-        ft = data.frame_times() if callable(data.frame_times) else data.frame_times
-        return analysis.joint_speed((pos, ft))
+        return analysis.joint_speed((pos, analysis.motion_times(data)))
     return analysis.joint_speed(data)
 
 

@@ -24,7 +24,7 @@ Conventions (the same for every format)
   toes, head top) are *end sites*: ``end_site_names``, ``end_site_parents`` and
   ``end_site_offsets`` (with the same meaning as ``offsets``); their positions
   come from :meth:`Motion.end_site_positions` or ``positions(end_sites=True)``.
-* Frame ``i`` is at ``frame_times[i] = start_time + i / fps`` [s]; each frame
+* Frame ``i`` is at ``times[i] = start_time + i / fps`` [s]; each frame
   covers ``1 / fps``, so ``duration = n_frames / fps``.
 
 ASF/AMC (Acclaim, CMU)
@@ -292,9 +292,19 @@ class Motion:
         return self._start
 
     @property
-    def frame_times(self) -> FloatArray:
-        """(frames,) time of every frame [s]."""
+    def times(self) -> FloatArray:
+        """(frames,) time of every frame [s], as :attr:`JointTrajectory.times`."""
         return self._start + np.arange(self.n_frames) / self._fps
+
+    @property
+    def frame_times(self) -> FloatArray:
+        """Deprecated: :attr:`times`, the spelling :class:`JointTrajectory` uses."""
+        warnings.warn(
+            "Motion.frame_times is now Motion.times (as JointTrajectory.times)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.times
 
     @property
     def joint_names(self) -> list[str]:
@@ -333,12 +343,21 @@ class Motion:
         """(end sites, 3) rest vectors from the parent joint [m], in its frame."""
         return self._end_offsets
 
-    def joint_index(self, name: str) -> int:
-        """Index of the joint called ``name``."""
+    def index(self, name: str) -> int:
+        """Index of the joint called ``name``, as :meth:`JointTrajectory.index`."""
         try:
             return self._names.index(name)
         except ValueError:
             raise RetempoError(f"joint '{name}' is not in the skeleton") from None
+
+    def joint_index(self, name: str) -> int:
+        """Deprecated: :meth:`index`, the spelling :class:`JointTrajectory` uses."""
+        warnings.warn(
+            "Motion.joint_index is now Motion.index (as JointTrajectory.index)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.index(name)
 
     def __repr__(self) -> str:
         return (
@@ -416,7 +435,7 @@ class Motion:
         )
 
     def slice(self, start_s: float | None = None, end_s: float | None = None) -> Motion:
-        """The frames with ``start_s <= frame_times < end_s`` [s] (``None``: no bound).
+        """The frames with ``start_s <= times < end_s`` [s] (``None``: no bound).
 
         The result keeps the original times: its ``start_time`` is the time of
         its first frame.

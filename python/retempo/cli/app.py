@@ -371,11 +371,13 @@ def main(debug: bool) -> None:
 
 policy_option = click.option(
     "--policy",
+    "--on-infeasible",
+    "policy",
     type=click.Choice(list(POLICIES)),
     default=DEFAULT_POLICY,
     show_default=True,
-    help="When the limits cannot be met: fail (error), clamp the keyposes into range, "
-    "or stretch the beats.",
+    help="When the limits cannot be met: degrade (attenuate what breaks them), fail "
+    "(error), clamp the keyposes into range, or stretch the beats.",
 )
 
 

@@ -237,7 +237,7 @@ def keyposes(
         for p in motions:
             loaded.append(load(p, skeleton, fps))
     grids = [
-        beat_sources.from_bpm(bpm, start=m.frame_times[0], duration=m.duration)
+        beat_sources.from_bpm(bpm, start=m.times[0], duration=m.duration)
         if bpm
         else beat_sources.from_motion(m)
         for m in loaded
@@ -247,7 +247,7 @@ def keyposes(
             data: Any = loaded[0]
             found = kp.detect(data, method=method or "speed-minima", beats=grids[0])
         else:
-            data = [(m.log_angles(), m.frame_times, g) for m, g in zip(loaded, grids, strict=True)]
+            data = [(m.log_angles(), m.times, g) for m, g in zip(loaded, grids, strict=True)]
             found = kp.detect(data, method=method or "variance-minima", beats=grids[0])
     click.echo(f"{len(found.times)} keyposes ({found.method}) in {motions[0]}:")
     for i, t in enumerate(found.times):

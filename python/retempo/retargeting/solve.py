@@ -97,7 +97,7 @@ def retarget(
 
     Returns:
         A :class:`retempo.JointTrajectory` over ``robot.joint_names`` [rad] at the
-        motion's frames (``times = motion.frame_times`` [s]); with ``report``, a
+        motion's frames (``times = motion.times`` [s]); with ``report``, a
         ``(trajectory, report)`` pair.
 
     Raises:
@@ -135,7 +135,7 @@ def retarget(
     if motion.start_time == 0.0:
         traj = JointTrajectory(q, robot.joint_names, rate=motion.fps)
     else:
-        traj = JointTrajectory(q, robot.joint_names, times=motion.frame_times)
+        traj = JointTrajectory(q, robot.joint_names, times=motion.times)
     if report:
         return traj, rep
     return traj

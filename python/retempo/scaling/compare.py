@@ -14,7 +14,7 @@ from ..trajectory import JointTrajectory
 from . import baselines
 from .decomposition import keypose_beats
 from .plan import resolve
-from .temporal import scale
+from .temporal import infeasible_policy, scale
 
 __all__ = ["Comparison", "compare"]
 
@@ -75,6 +75,7 @@ def compare(
     rate: float | None = None,
     keyposes: Any = "auto",
     policy: str = _SCALE_POLICY,
+    on_infeasible: str | None = None,
 ) -> Comparison:
     """Scale ``trajectory`` with :func:`retempo.scale` and each baseline, and
     measure: the largest velocity / limit and position violation (on the
@@ -83,9 +84,11 @@ def compare(
     that the output reproduces), and the tempo error (mean distance between each target keypose
     time and the slowest moment of the output near it [ms]).
 
-    ``policy`` is passed to :func:`retempo.scale` (same default). When retempo
+    ``policy`` (or its newer name ``on_infeasible``) is passed to
+    :func:`retempo.scale` (same default). When retempo
     cannot meet the limits its best effort is measured, a note says so and
     :attr:`Comparison.feasible` is False."""
+    policy = infeasible_policy(policy, on_infeasible)
     common = dict(speed=speed, target_beats=target_beats, robot=robot, limits=limits, rate=rate)
     plan = resolve(trajectory, beats, **common)
     kp = keypose_beats(keyposes, plan, plan.source_columns())

@@ -108,6 +108,20 @@ def _room(lim: JointLimits, margin: float) -> FloatArray:
     return np.where(np.isfinite(span), ROOM * span, 0.0)
 
 
+def infeasible_policy(policy: str, on_infeasible: str | None) -> str:
+    """The policy for what cannot be kept, from ``policy=`` or its newer
+    name ``on_infeasible=`` (the two must agree when both are given)."""
+    if on_infeasible is not None:
+        if policy != DEFAULT_POLICY and policy != on_infeasible:
+            raise RetempoError(
+                f"on_infeasible: {on_infeasible!r} disagrees with policy={policy!r}; give one"
+            )
+        policy = on_infeasible
+    if policy not in POLICIES:
+        raise RetempoError(f"policy: must be one of {', '.join(POLICIES)}, got {policy!r}")
+    return policy
+
+
 def _run_kernel(dec: Decomposition, lim: Any, bounds, target, plan, opts):
     """The kernel's run; ``lim`` is the ``_core.Limits`` built once per :func:`scale`."""
     return _core.scale_layers(
@@ -293,6 +307,7 @@ def scale(
     rate: float | None = None,
     blend: float = 0.25,
     policy: str = DEFAULT_POLICY,
+    on_infeasible: str | None = None,
     window: float = 0.25,
     sparse: float = 2.0,
     oversample: int = 2,
@@ -332,6 +347,9 @@ def scale(
             degrades. ``"stretch"`` first lengthens the target beats that
             cannot be met (this breaks beat sync; the report records it),
             then degrades.
+        on_infeasible: The same as ``policy``, under the name that says what
+            it is for (``policy`` also names the robot's limit policies);
+            give one or the other.
         window: Half-width [beats] of the dense sampling around keyposes (Fig. 5).
         sparse: Samples per finest knot interval kept away from keyposes.
         oversample: Check points of the weight search per output sample
@@ -350,8 +368,7 @@ def scale(
             ``keyposes="auto"`` (see :func:`retempo.keyposes.methods`);
             default ``"speed-minima"``.
     """
-    if policy not in POLICIES:
-        raise RetempoError(f"policy: must be one of {', '.join(POLICIES)}, got {policy!r}")
+    policy = infeasible_policy(policy, on_infeasible)
     levels = int_in_range("levels", levels, 1, MAX_LEVELS)
     segments_per_beat = int_in_range("segments_per_beat", segments_per_beat, 1, 64)
     oversample = int_in_range("oversample", oversample, 1, MAX_OVERSAMPLE)
