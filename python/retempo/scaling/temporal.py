@@ -294,6 +294,159 @@ def _pair_reason(
     )
 
 
+def _inside(
+    src: FloatArray, lim: JointLimits, room: FloatArray, policy: str, names: list[str]
+) -> tuple[FloatArray, list[dict[str, Any]]]:
+    """The motion the fit works on: ``src`` kept ``room`` inside the range
+    (the strict policy leaves what is beyond a limit beyond it, to report),
+    and one ``"clamp"`` adjustment per joint whose frames were clamped."""
+    lo_in, hi_in = lim.lower + room, lim.upper - room
+    adjustments: list[dict[str, Any]] = []
+    if policy == "error":
+        # At the limit (within the room) is inside; beyond it stays beyond.
+        q = np.where((src >= lim.lower) & (src <= lim.upper), np.clip(src, lo_in, hi_in), src)
+    else:
+        q = np.clip(src, lo_in, hi_in)
+        beyond = (src < lim.lower - 1e-12) | (src > lim.upper + 1e-12)
+        for j in np.flatnonzero(np.any(beyond, axis=0)):
+            adjustments.append(
+                {
+                    "kind": "clamp",
+                    "joint": names[j],
+                    "detail": f"{names[j]}: {int(np.sum(beyond[:, j]))} frames "
+                    f"clamped into [{lim.lower[j]:.4g}, {lim.upper[j]:.4g}] rad",
+                }
+            )
+    return q, adjustments
+
+
+def _stretch(
+    trajectory, beats, robot, limits, rate, limit_policy, dec, kernel_limits, bounds,
+    target, plan, scaled, opts, adjustments,
+):  # fmt: skip
+    """Policy ``"stretch"``: lengthens by a quarter every target beat interval
+    that overlaps an infeasible segment and searches again, up to 12 rounds.
+    Returns the last ``(target, plan, scaled)`` and the sweeps run."""
+    sweeps = 0
+    for _round in range(12):
+        if scaled.feasible:
+            break
+        # Lengthen every target beat interval that overlaps an infeasible segment.
+        times = target.times.copy()
+        intervals = np.diff(times)
+        stretched = set()
+        for s, _j, _info in scaled.problems():
+            a, b = bounds[s], bounds[s + 1]
+            for i in range(int(math.floor(a)), int(math.ceil(b))):
+                if 0 <= i < intervals.size:
+                    stretched.add(i)
+        for i in sorted(stretched):
+            intervals[i] *= 1.25
+        trial = BeatGrid(np.concatenate([[times[0]], times[0] + np.cumsum(intervals)]))
+        try:
+            trial_plan = resolve(
+                trajectory,
+                beats,
+                target_beats=trial,
+                robot=robot,
+                limits=limits,
+                rate=rate,
+                limit_policy=limit_policy,
+            )
+            trial_scaled = _run_kernel(dec, kernel_limits, bounds, trial, trial_plan, opts)
+        except RetempoError as err:
+            # A stretch too abrupt for a monotone warp: stop stretching
+            # here and let the degrade step finish the job.
+            adjustments.append({"kind": "stretch-stopped", "detail": str(err)})
+            break
+        target, plan, scaled = trial, trial_plan, trial_scaled
+        sweeps += scaled.iterations
+        adjustments.append(
+            {
+                "kind": "stretch",
+                "beats": sorted(int(i) for i in stretched),
+                "factor": 1.25,
+                "detail": f"beat intervals {sorted(int(i) for i in stretched)} x1.25",
+            }
+        )
+    return target, plan, scaled, sweeps
+
+
+def _problems(scaled: Any, bounds: FloatArray, names: list[str]) -> list[Problem]:
+    """The kernel's infeasible segments and joints as typed records."""
+    return [
+        Problem(
+            segment=int(s),
+            beats=(float(bounds[s]), float(bounds[s + 1])),
+            joint=names[j],
+            kind=str(info["kind"]),
+            time=float(info["time"]),
+            beat=float(info["beat"]),
+            value=float(info["value"]),
+            estimate=float(info["estimate"]),
+            limit=float(info["limit"]),
+            in_blend=bool(info["in_blend"]),
+        )
+        for s, j, info in scaled.problems()
+    ]
+
+
+def _degrade(
+    exact: Any,
+    lim: JointLimits,
+    room: FloatArray,
+    details: list[Problem],
+    names: list[str],
+    adjustments: list[dict[str, Any]],
+) -> tuple[tuple[FloatArray, FloatArray], dict[str, float]]:
+    """The default policy's last step: each joint that still breaks a limit
+    drawn toward a centre pose (see :func:`_attenuation`), one adjustment per
+    joint, and one log record. Returns ``((c, beta), {joint: beta})``."""
+    attenuated: dict[str, float] = {}
+    c, beta = _attenuation(exact, lim, room)
+    for j in np.flatnonzero(beta < 1.0):
+        name = names[j]
+        attenuated[name] = float(beta[j])
+        kinds = sorted({d["kind"] for d in details if d["joint"] == name})
+        adjustments.append(
+            {
+                "kind": "attenuate",
+                "joint": name,
+                "factor": float(beta[j]),
+                "centre": float(c[j]),
+                "detail": f"{name}: motion scaled by {beta[j]:.3g} about {c[j]:.4g} rad "
+                f"to meet its {' and '.join(kinds) or 'position'} limit",
+            }
+        )
+    if attenuated:
+        # Round-off-sized attenuations are no news.
+        level = logging.WARNING if min(attenuated.values()) < 0.999 else logging.INFO
+        log.log(
+            level,
+            "scale: %d joint(s) attenuated to meet their limits (%s); see report.problems",
+            len(attenuated),
+            ", ".join(f"{n} x{b:.4g}" for n, b in attenuated.items()),
+        )
+    return (c, beta), attenuated
+
+
+def _infeasible(details: list[Problem], result: ScaleResult) -> InfeasibleError:
+    """The strict policy's error: the first problems and what to do."""
+    listed = "; ".join(
+        f"segment {d['segment']} (beats {d['beats'][0]:g}-{d['beats'][1]:g}) joint "
+        f"{d['joint']}: {d['kind']} {d['value']:.4g} beyond {d['limit']:.4g}"
+        for d in details[:8]
+    )
+    more = f" and {len(details) - 8} more" if len(details) > 8 else ""
+    return InfeasibleError(
+        f"no weighting of the layers meets the limits: {listed}{more}; use "
+        "policy='degrade' (attenuate those joints), policy='clamp' or policy='stretch', "
+        "or looser limits",
+        problems=details,
+        result=result,
+    )
+
+
 def scale(
     trajectory: JointTrajectory,
     beats: Any,
@@ -368,6 +521,8 @@ def scale(
             ``keyposes="auto"`` (see :func:`retempo.keyposes.methods`);
             default ``"speed-minima"``.
     """
+    # Long with its docstring (22 parameters); the body is one pipeline of 117
+    # lines, each step a helper above.
     policy = infeasible_policy(policy, on_infeasible)
     levels = int_in_range("levels", levels, 1, MAX_LEVELS)
     segments_per_beat = int_in_range("segments_per_beat", segments_per_beat, 1, 64)
@@ -400,23 +555,7 @@ def scale(
     # are measured against this one.
     src = plan.source_columns()
     room = _room(lim, float(margin))
-    lo_in, hi_in = lim.lower + room, lim.upper - room
-    adjustments: list[dict[str, Any]] = []
-    if policy == "error":
-        # At the limit (within the room) is inside; beyond it stays beyond.
-        q = np.where((src >= lim.lower) & (src <= lim.upper), np.clip(src, lo_in, hi_in), src)
-    else:
-        q = np.clip(src, lo_in, hi_in)
-        beyond = (src < lim.lower - 1e-12) | (src > lim.upper + 1e-12)
-        for j in np.flatnonzero(np.any(beyond, axis=0)):
-            adjustments.append(
-                {
-                    "kind": "clamp",
-                    "joint": plan.scaled[j],
-                    "detail": f"{plan.scaled[j]}: {int(np.sum(beyond[:, j]))} frames "
-                    f"clamped into [{lim.lower[j]:.4g}, {lim.upper[j]:.4g}] rad",
-                }
-            )
+    q, adjustments = _inside(src, lim, room, policy, plan.scaled)
     u_all = np.asarray(plan.source.to_beats(plan.trajectory.times), dtype=float)
     lo, hi = plan.u_range
     origin = math.floor(lo + 1e-9)
@@ -452,92 +591,16 @@ def scale(
     scaled = _run_kernel(dec, kernel_limits, bounds, target, plan, opts)
     sweeps += scaled.iterations
     if policy == "stretch":
-        for _round in range(12):
-            if scaled.feasible:
-                break
-            # Lengthen every target beat interval that overlaps an infeasible segment.
-            times = target.times.copy()
-            intervals = np.diff(times)
-            stretched = set()
-            for s, _j, _info in scaled.problems():
-                a, b = bounds[s], bounds[s + 1]
-                for i in range(int(math.floor(a)), int(math.ceil(b))):
-                    if 0 <= i < intervals.size:
-                        stretched.add(i)
-            for i in sorted(stretched):
-                intervals[i] *= 1.25
-            trial = BeatGrid(np.concatenate([[times[0]], times[0] + np.cumsum(intervals)]))
-            try:
-                trial_plan = resolve(
-                    trajectory,
-                    beats,
-                    target_beats=trial,
-                    robot=robot,
-                    limits=limits,
-                    rate=rate,
-                    limit_policy=limit_policy,
-                )
-                trial_scaled = _run_kernel(dec, kernel_limits, bounds, trial, trial_plan, opts)
-            except RetempoError as err:
-                # A stretch too abrupt for a monotone warp: stop stretching
-                # here and let the degrade step finish the job.
-                adjustments.append({"kind": "stretch-stopped", "detail": str(err)})
-                break
-            target, plan, scaled = trial, trial_plan, trial_scaled
-            sweeps += scaled.iterations
-            adjustments.append(
-                {
-                    "kind": "stretch",
-                    "beats": sorted(int(i) for i in stretched),
-                    "factor": 1.25,
-                    "detail": f"beat intervals {sorted(int(i) for i in stretched)} x1.25",
-                }
-            )
-    problems = scaled.problems()
-    details = [
-        Problem(
-            segment=int(s),
-            beats=(float(bounds[s]), float(bounds[s + 1])),
-            joint=plan.scaled[j],
-            kind=str(info["kind"]),
-            time=float(info["time"]),
-            beat=float(info["beat"]),
-            value=float(info["value"]),
-            estimate=float(info["estimate"]),
-            limit=float(info["limit"]),
-            in_blend=bool(info["in_blend"]),
-        )
-        for s, j, info in problems
-    ]
+        target, plan, scaled, more = _stretch(
+            trajectory, beats, robot, limits, rate, limit_policy, dec, kernel_limits, bounds,
+            target, plan, scaled, opts, adjustments,
+        )  # fmt: skip
+        sweeps += more
+    details = _problems(scaled, bounds, plan.scaled)
     exact = _exact(scaled)
-    affine = None
-    attenuated: dict[str, float] = {}
+    affine, attenuated = None, {}
     if not scaled.feasible and policy != "error":
-        c, beta = _attenuation(exact, lim, room)
-        affine = (c, beta)
-        for j in np.flatnonzero(beta < 1.0):
-            name = plan.scaled[j]
-            attenuated[name] = float(beta[j])
-            kinds = sorted({d["kind"] for d in details if d["joint"] == name})
-            adjustments.append(
-                {
-                    "kind": "attenuate",
-                    "joint": name,
-                    "factor": float(beta[j]),
-                    "centre": float(c[j]),
-                    "detail": f"{name}: motion scaled by {beta[j]:.3g} about {c[j]:.4g} rad "
-                    f"to meet its {' and '.join(kinds) or 'position'} limit",
-                }
-            )
-        if attenuated:
-            # Round-off-sized attenuations are no news.
-            level = logging.WARNING if min(attenuated.values()) < 0.999 else logging.INFO
-            log.log(
-                level,
-                "scale: %d joint(s) attenuated to meet their limits (%s); see report.problems",
-                len(attenuated),
-                ", ".join(f"{n} x{b:.4g}" for n, b in attenuated.items()),
-            )
+        affine, attenuated = _degrade(exact, lim, room, details, plan.scaled, adjustments)
     samples = apply_affine(affine, scaled.evaluate(plan.times, 0), 0)
     pmax, pmin, vmax, amax, is_exact = exact
     if affine is not None:
@@ -575,17 +638,5 @@ def scale(
             result, original, lim, attenuated, dec.held, dec.reached
         )
     if not feasible:
-        listed = "; ".join(
-            f"segment {d['segment']} (beats {d['beats'][0]:g}-{d['beats'][1]:g}) joint "
-            f"{d['joint']}: {d['kind']} {d['value']:.4g} beyond {d['limit']:.4g}"
-            for d in details[:8]
-        )
-        more = f" and {len(details) - 8} more" if len(details) > 8 else ""
-        raise InfeasibleError(
-            f"no weighting of the layers meets the limits: {listed}{more}; use "
-            "policy='degrade' (attenuate those joints), policy='clamp' or policy='stretch', "
-            "or looser limits",
-            problems=details,
-            result=result,
-        )
+        raise _infeasible(details, result)
     return result
