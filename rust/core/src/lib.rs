@@ -22,5 +22,5 @@ pub use error::{CoreError, Result};
 pub use fit::{fit, fit_hierarchy, fit_values, Samples};
 pub use limits::{LimitKind, Limits, Violation};
 pub use scale::{scale, Curve, Options, Scaled, Status};
-pub use spline::{basis, evaluate, evaluate_add, refine, segment_energy, Grid};
+pub use spline::{basis, evaluate, refine, segment_energy, Grid};
 pub use warp::TimeWarp;

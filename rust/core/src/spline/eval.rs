@@ -349,35 +349,6 @@ pub fn evaluate(
     )
 }
 
-/// Like [`evaluate`] but adds `weight *` the result into `out`.
-pub fn evaluate_add(
-    grid: &Grid,
-    coefficients: &[f64],
-    channels: usize,
-    u: &[f64],
-    nu: u32,
-    weight: &[f64],
-    out: &mut [f64],
-) -> Result<()> {
-    check_coefficients(grid, coefficients, channels)?;
-    check_len("out", out.len(), u.len() * channels)?;
-    check_len("weights", weight.len(), channels)?;
-    if nu > 3 {
-        return Err(invalid("nu", format!("must be 0, 1, 2 or 3, got {nu}")));
-    }
-    eval_par(
-        grid,
-        nu,
-        coefficients,
-        channels,
-        u,
-        Mode::Add(weight),
-        DOMAIN_SLACK,
-        out,
-        1,
-    )
-}
-
 /// Evaluates `sum_k weights[k] * f_k^(nu)(u)` for hierarchy layers, layer `k`
 /// on `grid` refined `k` times, into `out` `(u.len(), channels)`. `weights` is
 /// `(layers.len(), channels)`. With many parameters per coefficient the layers
