@@ -249,116 +249,10 @@ pub fn parse(text: &str) -> MocapResult<Skeleton> {
                 );
             }
             Section::Free => {}
-            Section::Units => match key.to_ascii_lowercase().as_str() {
-                "mass" => {
-                    let [m] = numbers::<1>(&mut tok, line, "mass")?;
-                    sk.mass = m;
-                }
-                "length" => {
-                    let [l] = numbers::<1>(&mut tok, line, "length unit")?;
-                    if l <= 0.0 {
-                        return err(line, format!("length unit must be > 0, got {l}"));
-                    }
-                    sk.length_scale = l;
-                }
-                "angle" => match tok.next().map(|t| t.to_ascii_lowercase()).as_deref() {
-                    Some("deg" | "degree" | "degrees") => sk.degrees = true,
-                    Some("rad" | "radian" | "radians") => sk.degrees = false,
-                    other => {
-                        return err(
-                            line,
-                            format!(
-                                "angle unit must be 'deg' or 'rad', got '{}'",
-                                show(other.unwrap_or(""))
-                            ),
-                        )
-                    }
-                },
-                _ => {}
-            },
-            Section::Root => match key.to_ascii_lowercase().as_str() {
-                "order" => {
-                    sk.root_order = dof_list(tok, line, false)?;
-                    root_has_order = true;
-                }
-                "axis" => match tok.next() {
-                    Some(t) => sk.root_axis = axis_order(t, line)?,
-                    None => return err(line, "root axis: missing order"),
-                },
-                "position" => sk.root_position = numbers::<3>(&mut tok, line, "root position")?,
-                "orientation" => {
-                    sk.root_orientation = numbers::<3>(&mut tok, line, "root orientation")?
-                }
-                _ => return err(line, format!("unknown :root field '{}'", show(key))),
-            },
+            Section::Units => units_field(&mut sk, key, &mut tok, line)?,
+            Section::Root => root_field(&mut sk, &mut root_has_order, key, &mut tok, line)?,
             Section::Bonedata => {
-                let lkey = key.to_ascii_lowercase();
-                if lkey == "begin" {
-                    if let Some(b) = &bone {
-                        return err(b.line, "bone block is not closed by 'end'");
-                    }
-                    bone = Some(BoneDraft {
-                        line,
-                        ..Default::default()
-                    });
-                    continue;
-                }
-                let Some(b) = bone.as_mut() else {
-                    return err(
-                        line,
-                        format!("expected 'begin' of a bone, got '{}'", show(key)),
-                    );
-                };
-                if key.starts_with('(') {
-                    match b.limits.as_mut() {
-                        Some(v) => limit_numbers(s, line, v)?,
-                        None => return err(line, "limits continuation without 'limits'"),
-                    }
-                    continue;
-                }
-                match lkey.as_str() {
-                    "end" => {
-                        let done = bone.take().expect("checked above").finish()?;
-                        if done.name.eq_ignore_ascii_case("root") {
-                            return err(done.line, "a bone may not be called 'root'");
-                        }
-                        if names.contains_key(&done.name) {
-                            return err(
-                                done.line,
-                                format!("bone '{}' is defined twice", done.name),
-                            );
-                        }
-                        names.insert(done.name.clone(), bones.len());
-                        bones.push(done);
-                    }
-                    "id" | "bodymass" | "cofmass" => {}
-                    "name" => match tok.next() {
-                        Some(n) => b.name = Some(n.to_string()),
-                        None => return err(line, "bone name is missing"),
-                    },
-                    "direction" => b.direction = Some(numbers::<3>(&mut tok, line, "direction")?),
-                    "length" => {
-                        let [l] = numbers::<1>(&mut tok, line, "length")?;
-                        if l < 0.0 {
-                            return err(line, format!("bone length must be >= 0, got {l}"));
-                        }
-                        b.length = Some(l);
-                    }
-                    "axis" => {
-                        b.axis = numbers::<3>(&mut tok, line, "axis")?;
-                        if let Some(t) = tok.next() {
-                            b.axis_order = Some(axis_order(t, line)?);
-                        }
-                    }
-                    "dof" => b.dofs = dof_list(tok, line, true)?,
-                    "limits" => {
-                        let mut v = Vec::new();
-                        limit_numbers(&s[key.len()..], line, &mut v)?;
-                        b.limits = Some(v);
-                        b.limits_line = line;
-                    }
-                    _ => return err(line, format!("unknown bone field '{}'", show(key))),
-                }
+                bone_field(&mut bone, &mut bones, &mut names, key, &mut tok, s, line)?
             }
             Section::Hierarchy => match key.to_ascii_lowercase().as_str() {
                 "begin" => in_hierarchy_block = true,
@@ -393,9 +287,161 @@ pub fn parse(text: &str) -> MocapResult<Skeleton> {
         return err(last_line.max(1), "no :hierarchy section");
     }
 
+    link(&mut sk, bones, &names, &links)?;
+    Ok(sk)
+}
+
+/// One line of `:root`: order, axis, position or orientation.
+fn root_field<'a>(
+    sk: &mut Skeleton,
+    root_has_order: &mut bool,
+    key: &str,
+    tok: &mut impl Iterator<Item = &'a str>,
+    line: usize,
+) -> MocapResult<()> {
+    match key.to_ascii_lowercase().as_str() {
+        "order" => {
+            sk.root_order = dof_list(tok, line, false)?;
+            *root_has_order = true;
+        }
+        "axis" => match tok.next() {
+            Some(t) => sk.root_axis = axis_order(t, line)?,
+            None => return err(line, "root axis: missing order"),
+        },
+        "position" => sk.root_position = numbers::<3>(tok, line, "root position")?,
+        "orientation" => sk.root_orientation = numbers::<3>(tok, line, "root orientation")?,
+        _ => return err(line, format!("unknown :root field '{}'", show(key))),
+    }
+    Ok(())
+}
+
+/// One line of `:units`: mass, length unit or angle unit.
+fn units_field<'a>(
+    sk: &mut Skeleton,
+    key: &str,
+    tok: &mut impl Iterator<Item = &'a str>,
+    line: usize,
+) -> MocapResult<()> {
+    match key.to_ascii_lowercase().as_str() {
+        "mass" => {
+            let [m] = numbers::<1>(tok, line, "mass")?;
+            sk.mass = m;
+        }
+        "length" => {
+            let [l] = numbers::<1>(tok, line, "length unit")?;
+            if l <= 0.0 {
+                return err(line, format!("length unit must be > 0, got {l}"));
+            }
+            sk.length_scale = l;
+        }
+        "angle" => match tok.next().map(|t| t.to_ascii_lowercase()).as_deref() {
+            Some("deg" | "degree" | "degrees") => sk.degrees = true,
+            Some("rad" | "radian" | "radians") => sk.degrees = false,
+            other => {
+                return err(
+                    line,
+                    format!(
+                        "angle unit must be 'deg' or 'rad', got '{}'",
+                        show(other.unwrap_or(""))
+                    ),
+                )
+            }
+        },
+        _ => {}
+    }
+    Ok(())
+}
+
+/// One line of `:bonedata`: `begin`, a field of the open bone, or `end`,
+/// which checks the bone and adds it to `bones` (and its name to `names`).
+fn bone_field<'a>(
+    bone: &mut Option<BoneDraft>,
+    bones: &mut Vec<Bone>,
+    names: &mut HashMap<String, usize>,
+    key: &str,
+    tok: &mut impl Iterator<Item = &'a str>,
+    s: &str,
+    line: usize,
+) -> MocapResult<()> {
+    let lkey = key.to_ascii_lowercase();
+    if lkey == "begin" {
+        if let Some(b) = &bone {
+            return err(b.line, "bone block is not closed by 'end'");
+        }
+        *bone = Some(BoneDraft {
+            line,
+            ..Default::default()
+        });
+        return Ok(());
+    }
+    let Some(b) = bone.as_mut() else {
+        return err(
+            line,
+            format!("expected 'begin' of a bone, got '{}'", show(key)),
+        );
+    };
+    if key.starts_with('(') {
+        match b.limits.as_mut() {
+            Some(v) => limit_numbers(s, line, v)?,
+            None => return err(line, "limits continuation without 'limits'"),
+        }
+        return Ok(());
+    }
+    match lkey.as_str() {
+        "end" => {
+            let done = bone.take().expect("checked above").finish()?;
+            if done.name.eq_ignore_ascii_case("root") {
+                return err(done.line, "a bone may not be called 'root'");
+            }
+            if names.contains_key(&done.name) {
+                return err(done.line, format!("bone '{}' is defined twice", done.name));
+            }
+            names.insert(done.name.clone(), bones.len());
+            bones.push(done);
+        }
+        "id" | "bodymass" | "cofmass" => {}
+        "name" => match tok.next() {
+            Some(n) => b.name = Some(n.to_string()),
+            None => return err(line, "bone name is missing"),
+        },
+        "direction" => b.direction = Some(numbers::<3>(tok, line, "direction")?),
+        "length" => {
+            let [l] = numbers::<1>(tok, line, "length")?;
+            if l < 0.0 {
+                return err(line, format!("bone length must be >= 0, got {l}"));
+            }
+            b.length = Some(l);
+        }
+        "axis" => {
+            b.axis = numbers::<3>(tok, line, "axis")?;
+            if let Some(t) = tok.next() {
+                b.axis_order = Some(axis_order(t, line)?);
+            }
+        }
+        "dof" => b.dofs = dof_list(tok, line, true)?,
+        "limits" => {
+            let mut v = Vec::new();
+            limit_numbers(&s[key.len()..], line, &mut v)?;
+            b.limits = Some(v);
+            b.limits_line = line;
+        }
+        _ => return err(line, format!("unknown bone field '{}'", show(key))),
+    }
+    Ok(())
+}
+
+/// Puts `bones` into `sk` in an order where every parent comes first (file
+/// order when it already is), from the `(parent, child, line)` links of the
+/// `:hierarchy`; every bone must be linked, once, and reach the root.
+fn link(
+    sk: &mut Skeleton,
+    bones: Vec<Bone>,
+    names: &HashMap<String, usize>,
+    links: &[(String, String, usize)],
+) -> MocapResult<()> {
     // Parent of each bone by name: usize::MAX for the root, None when unlisted.
     let mut parent_of: Vec<Option<usize>> = vec![None; bones.len()];
-    for (parent, child, line) in &links {
+    for (parent, child, line) in links {
         let p = if parent.eq_ignore_ascii_case("root") {
             usize::MAX
         } else {
@@ -477,7 +523,7 @@ pub fn parse(text: &str) -> MocapResult<Skeleton> {
         };
         sk.bones.push(b);
     }
-    Ok(sk)
+    Ok(())
 }
 
 #[cfg(test)]
