@@ -124,6 +124,28 @@ class Performer(Tempo, Planning):
         self._per_beat = int(segments_per_beat)
         self._check = int(check_oversample)
         lim = plan.limits
+        self._set_limits(lim)
+        kp, lo, hi, hier = self._fit(
+            plan, robot, keyposes, keypose_detector, levels, window, sparse
+        )
+        self.keypose_beats: FloatArray = kp
+        """Keyposes as motion beat parameters (of one pass when looping)."""
+        self._source_interval = float(np.median(np.diff(plan.source.times)))
+        self._held = plan.held.copy()
+        self._cols = plan.scaled_columns
+        start = np.asarray(hier(np.array([lo])), dtype=float).reshape(-1)
+        self._start_posture = np.clip(start, lim.lower, lim.upper)
+        self.log: list[dict[str, Any]] = []
+        """Events in order: ``beat`` (heard vs predicted time; ``merged`` for a
+        near-duplicate), ``replan`` (time, beat, old/new predicted beat times,
+        transition, ``degraded`` joints), ``adjustment`` (attenuation, degraded
+        plans, lengthened or refused transitions, clamped commands),
+        ``warning`` (once per cause, also sent to the ``retempo.perform``
+        logger), ``stop``."""
+        self.reset()
+
+    def _set_limits(self, lim: JointLimits) -> None:
+        """The limits as the plans and their checks use them."""
         self.limits: JointLimits = lim
         self._lo_b = np.ascontiguousarray(lim.lower)
         self._hi_b = np.ascontiguousarray(lim.upper)
@@ -136,14 +158,28 @@ class Performer(Tempo, Planning):
         self._pos_room = np.where(np.isfinite(span), POS_MARGIN * span, 0.0)
         # Transitions are convex combinations of two pieces' positions, each
         # within the range: only their velocity and acceleration are checked.
-        free = np.full(len(plan.scaled), np.inf)
+        free = np.full(lim.lower.size, np.inf)
         # Built once: the kernel's limits, those of plans that keep a share of
         # the rates (per margin, see _make_plan) and the transitions' (their
         # positions need none, see _transition_ok).
         self._core_limits = _core.Limits(self._lo_b, self._hi_b, self._vel, self._acc)
         self._kept_rates: dict[float, Any] = {}
         self._transition_limits = _core.Limits(-free, free, self._vel, self._acc)
-        # The hierarchy and reference, fitted once, exactly as scale() does.
+
+    def _fit(
+        self,
+        plan: Any,
+        robot: Any,
+        keyposes: Any,
+        keypose_detector: Any,
+        levels: int,
+        window: float,
+        sparse: float,
+    ) -> tuple[FloatArray, float, float, Any]:
+        """The hierarchy and reference, fitted once, exactly as scale() does
+        (twice over and more when looping). Returns ``(keyposes, lo, hi,
+        hierarchy)``."""
+        lim = plan.limits
         q = plan.source_columns()
         u_all = np.asarray(plan.source.to_beats(plan.trajectory.times), dtype=float)
         lo, hi = plan.u_range
@@ -184,22 +220,8 @@ class Performer(Tempo, Planning):
         self._u_range = (float(lo), math.inf if self.loop else float(hi))
         """Motion beats the performance can play (a looped take has no end)."""
         self._h_range = (float(lo), float(hi_h))
-        self.keypose_beats: FloatArray = kp
-        """Keyposes as motion beat parameters (of one pass when looping)."""
         self._kp_h = kp_h
-        self._source_interval = float(np.median(np.diff(plan.source.times)))
-        self._held = plan.held.copy()
-        self._cols = plan.scaled_columns
-        start = np.asarray(hier(np.array([lo])), dtype=float).reshape(-1)
-        self._start_posture = np.clip(start, lim.lower, lim.upper)
-        self.log: list[dict[str, Any]] = []
-        """Events in order: ``beat`` (heard vs predicted time; ``merged`` for a
-        near-duplicate), ``replan`` (time, beat, old/new predicted beat times,
-        transition, ``degraded`` joints), ``adjustment`` (attenuation, degraded
-        plans, lengthened or refused transitions, clamped commands),
-        ``warning`` (once per cause, also sent to the ``retempo.perform``
-        logger), ``stop``."""
-        self.reset()
+        return kp, lo, hi, hier
 
     # ------------------------------------------------------------------ state
 
