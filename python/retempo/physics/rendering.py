@@ -381,6 +381,102 @@ def _contact_sheet(frames: list[np.ndarray], times: np.ndarray) -> Any:
     return sheet
 
 
+def _checked(
+    trajectory: Any,
+    robot: Any,
+    path: str | os.PathLike[str],
+    fps: float,
+    width: Any,
+    height: Any,
+    audio: str | os.PathLike[str] | None,
+    audio_offset: float,
+) -> tuple[Path, str, float, int, int, Path | None, float]:
+    """:func:`render`'s arguments checked before any work: ``(path, suffix,
+    fps, width, height, song or None, audio offset)``."""
+    from ..robot import Robot
+    from ..trajectory import JointTrajectory
+
+    if not isinstance(trajectory, JointTrajectory):
+        raise RetempoError(
+            f"trajectory: expected a JointTrajectory, got {type(trajectory).__name__}"
+        )
+    if not isinstance(robot, Robot):
+        raise RetempoError(f"robot: expected a Robot, got {type(robot).__name__}")
+    out = Path(path)
+    suffix = out.suffix.lower()
+    if suffix not in VIDEO_SUFFIXES:
+        raise RetempoError(f"{out}: can render to {', '.join(VIDEO_SUFFIXES)}, not {suffix!r}")
+    fps = positive_scalar("fps", fps)
+    for name, v in (("width", width), ("height", height)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 16 <= v <= 8192:
+            raise RetempoError(
+                f"{name}: must be an integer number of pixels in 16..8192, got {v!r}"
+            )
+    width, height = int(width), int(height)
+    if not out.parent.is_dir():
+        raise RetempoError(f"{out}: directory {out.parent} does not exist")
+    song = None
+    if audio is not None:
+        if suffix not in AUDIO_SUFFIXES:
+            raise RetempoError(
+                f"{out}: {suffix} has no audio track; audio={os.fspath(audio)!r} needs"
+                f" {' or '.join(AUDIO_SUFFIXES)}"
+            )
+        song = Path(audio)
+        audio_offset = finite_scalar("audio_offset", audio_offset)
+
+    return out, suffix, fps, width, height, song, audio_offset
+
+
+def _write_mp4(
+    out: Path,
+    frames: Iterator[np.ndarray],
+    times: np.ndarray,
+    fps: float,
+    width: int,
+    height: int,
+    song: Path | None,
+    audio_offset: float,
+) -> None:
+    """Encodes ``frames`` as H.264 into ``out`` (atomically), with ``song``
+    muxed in as its audio track when given."""
+    import imageio_ffmpeg
+
+    def write_video(tmp: str) -> None:
+        writer = imageio_ffmpeg.write_frames(
+            tmp,
+            (width, height),
+            fps=fps,
+            codec="libx264",
+            pix_fmt_out="yuv420p",
+            macro_block_size=2,
+            quality=7,
+            ffmpeg_log_level="error",
+            output_params=["-movflags", "+faststart"],
+        )
+        writer.send(None)
+        try:
+            for img in frames:
+                writer.send(np.ascontiguousarray(img))
+        finally:
+            writer.close()
+
+    def write_mp4(tmp: str) -> None:
+        if song is None:
+            write_video(tmp)
+            return
+        fd, silent = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".mp4", dir=out.parent)
+        os.close(fd)
+        try:
+            write_video(silent)
+            start = float(times[0]) - audio_offset
+            _mux_audio(silent, song, tmp, start, times.shape[0] / fps, out)
+        finally:
+            os.unlink(silent)
+
+    _write_atomically(out, write_mp4)
+
+
 def render(
     trajectory: JointTrajectory,
     robot: Robot,
@@ -430,38 +526,9 @@ def render(
             or that ffmpeg cannot read (the message names the file and gives
             ffmpeg's last error line).
     """
-    from ..robot import Robot
-    from ..trajectory import JointTrajectory
-
-    if not isinstance(trajectory, JointTrajectory):
-        raise RetempoError(
-            f"trajectory: expected a JointTrajectory, got {type(trajectory).__name__}"
-        )
-    if not isinstance(robot, Robot):
-        raise RetempoError(f"robot: expected a Robot, got {type(robot).__name__}")
-    out = Path(path)
-    suffix = out.suffix.lower()
-    if suffix not in VIDEO_SUFFIXES:
-        raise RetempoError(f"{out}: can render to {', '.join(VIDEO_SUFFIXES)}, not {suffix!r}")
-    fps = positive_scalar("fps", fps)
-    for name, v in (("width", width), ("height", height)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 16 <= v <= 8192:
-            raise RetempoError(
-                f"{name}: must be an integer number of pixels in 16..8192, got {v!r}"
-            )
-    width, height = int(width), int(height)
-    if not out.parent.is_dir():
-        raise RetempoError(f"{out}: directory {out.parent} does not exist")
-    song = None
-    if audio is not None:
-        if suffix not in AUDIO_SUFFIXES:
-            raise RetempoError(
-                f"{out}: {suffix} has no audio track; audio={os.fspath(audio)!r} needs"
-                f" {' or '.join(AUDIO_SUFFIXES)}"
-            )
-        song = Path(audio)
-        audio_offset = finite_scalar("audio_offset", audio_offset)
-
+    out, suffix, fps, width, height, song, audio_offset = _checked(
+        trajectory, robot, path, fps, width, height, audio, audio_offset
+    )
     if suffix == ".png":
         cols, rows = CONTACT_SHEET_GRID
         n = min(cols * rows, trajectory.n_frames)
@@ -472,7 +539,7 @@ def render(
 
     if suffix == ".mp4":
         try:
-            import imageio_ffmpeg
+            import imageio_ffmpeg  # noqa: F401 (checked before rendering; _write_mp4 uses it)
         except ImportError:
             raise RetempoError(
                 f"{out}: writing .mp4 needs imageio-ffmpeg (pip install 'retempo[render]')"
@@ -489,39 +556,7 @@ def render(
             unit="frames",
         )
 
-        def write_video(tmp: str) -> None:
-            writer = imageio_ffmpeg.write_frames(
-                tmp,
-                (width, height),
-                fps=fps,
-                codec="libx264",
-                pix_fmt_out="yuv420p",
-                macro_block_size=2,
-                quality=7,
-                ffmpeg_log_level="error",
-                output_params=["-movflags", "+faststart"],
-            )
-            writer.send(None)
-            try:
-                for img in frames:
-                    writer.send(np.ascontiguousarray(img))
-            finally:
-                writer.close()
-
-        def write_mp4(tmp: str) -> None:
-            if song is None:
-                write_video(tmp)
-                return
-            fd, silent = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".mp4", dir=out.parent)
-            os.close(fd)
-            try:
-                write_video(silent)
-                start = float(times[0]) - audio_offset
-                _mux_audio(silent, song, tmp, start, times.shape[0] / fps, out)
-            finally:
-                os.unlink(silent)
-
-        _write_atomically(out, write_mp4)
+        _write_mp4(out, frames, times, fps, width, height, song, audio_offset)
         return out
 
     try:
