@@ -261,6 +261,47 @@ def _keypose_beats(found: Any, takes: Any) -> FloatArray:
     return b
 
 
+def _mark_keyposes(a: Any, kb: FloatArray, key_label: str, reference: Any) -> None:
+    """Fig. 4's keyposes on axes ``a``: dashed lines (``gid="keypose"``) with
+    pointers along the top, and ``reference`` keyposes as ticks at the bottom."""
+    for i, b in enumerate(kb):
+        a.axvline(
+            float(b),
+            color="0.25",
+            ls="--",
+            lw=0.9,
+            gid="keypose",
+            label=key_label if i == 0 else "_nolegend_",
+        )
+    if len(kb):
+        # Pointers along the top edge: the curves are near 0 at keyposes.
+        a.plot(
+            kb,
+            np.ones_like(kb),
+            "v",
+            color="black",
+            ms=7,
+            clip_on=False,
+            transform=a.get_xaxis_transform(),
+            gid="keypose-marker",
+            label="_nolegend_",
+        )
+    if reference is not None:
+        ref = as_float_array("reference", reference, (0, 1)).reshape(-1)
+        check_finite("reference", ref)
+        a.plot(
+            ref,
+            np.zeros_like(ref),
+            "^",
+            color="#d55e00",
+            ms=8,
+            clip_on=False,
+            transform=a.get_xaxis_transform(),
+            gid="reference",
+            label=f"reference keyposes ({len(ref)})",
+        )
+
+
 def fig4(
     takes: Any,
     keyposes: Any = None,
@@ -344,42 +385,7 @@ def fig4(
     var_all = variance(np.arange(aligned.shape[0]))
     n = aligned.shape[0]
     a.plot(u, var_all, color=ALL_TAKES_COLOR, lw=2.0, label=f"all takes ({n})")
-    for i, b in enumerate(kb):
-        a.axvline(
-            float(b),
-            color="0.25",
-            ls="--",
-            lw=0.9,
-            gid="keypose",
-            label=key_label if i == 0 else "_nolegend_",
-        )
-    if len(kb):
-        # Pointers along the top edge: the curves are near 0 at keyposes.
-        a.plot(
-            kb,
-            np.ones_like(kb),
-            "v",
-            color="black",
-            ms=7,
-            clip_on=False,
-            transform=a.get_xaxis_transform(),
-            gid="keypose-marker",
-            label="_nolegend_",
-        )
-    if reference is not None:
-        ref = as_float_array("reference", reference, (0, 1)).reshape(-1)
-        check_finite("reference", ref)
-        a.plot(
-            ref,
-            np.zeros_like(ref),
-            "^",
-            color="#d55e00",
-            ms=8,
-            clip_on=False,
-            transform=a.get_xaxis_transform(),
-            gid="reference",
-            label=f"reference keyposes ({len(ref)})",
-        )
+    _mark_keyposes(a, kb, key_label, reference)
     if logy:
         a.set_yscale("log")
     else:
