@@ -446,6 +446,55 @@ def _tempo_args(
     return lo_bpm, hi_bpm, centre, width, sigma
 
 
+def _beats_on_stops(
+    sig: FloatArray,
+    t: FloatArray,
+    times: FloatArray,
+    bpm: float,
+    threshold: float,
+    percentile: float,
+    snap: float,
+) -> FloatArray:
+    """Beat times [s] at ``bpm`` over ``times``, phased to the stops of the
+    rhythm signal ``sig`` (at ``t``), each beat snapped to a stop within
+    ``snap`` of a beat."""
+    from .analysis import speed_minima
+
+    period = 60.0 / bpm
+    # Real mocap rarely comes to a full stop: relax the level until stops show.
+    for relax in (1.0, 1.5, 2.0, 3.0):
+        level_rel = min(threshold * relax, 1.0)
+        idx, stop_speed = speed_minima(
+            sig,
+            t,
+            threshold=level_rel,
+            percentile=percentile,
+            min_separation=0.5 * period,
+            smooth=0.0,
+        )
+        if idx.shape[0] >= 4 or level_rel >= 1.0:
+            break
+    if idx.shape[0] >= 2:
+        level = level_rel * float(np.percentile(sig, percentile))
+        t_stop = t[idx]
+        w = np.clip(1.0 - stop_speed / level, 0.05, 1.0)
+    else:
+        # No clear stops: align the beats with the slow moments of the signal.
+        t_stop = np.zeros(0)
+        w = np.maximum(float(np.median(sig)) - sig, 0.0) + 1e-12
+    offset = _phase(t_stop if t_stop.size else t, w, period)
+    k = np.arange(
+        math.ceil((times[0] - offset) / period - 1e-9),
+        math.floor((times[-1] - offset) / period + 1e-9) + 1,
+    )
+    beat_t = offset + period * k
+    for i, bt in enumerate(beat_t):
+        near = np.flatnonzero(np.abs(t_stop - bt) <= snap * period)
+        if near.size:
+            beat_t[i] = t_stop[near[np.argmin(np.abs(t_stop[near] - bt))]]
+    return beat_t
+
+
 def from_motion(
     data: Any,
     *,
@@ -514,7 +563,6 @@ def from_motion(
 
     See :func:`motion_tempo` for the tempo alone.
     """
-    from .analysis import speed_minima
 
     lo_bpm, hi_bpm, prior_bpm, prior_octaves, smooth = _tempo_args(
         bpm_range, prior_bpm, prior_octaves, smooth
@@ -543,38 +591,7 @@ def from_motion(
         i0, i1 = 0, signal.shape[0]
     sig, t = signal[i0:i1], times[i0:i1]
     bpm = _estimate_bpm(_stop_strength(sig), t, lo_bpm, hi_bpm, prior_bpm, prior_octaves)
-    period = 60.0 / bpm
-    # Real mocap rarely comes to a full stop: relax the level until stops show.
-    for relax in (1.0, 1.5, 2.0, 3.0):
-        level_rel = min(threshold * relax, 1.0)
-        idx, stop_speed = speed_minima(
-            sig,
-            t,
-            threshold=level_rel,
-            percentile=percentile,
-            min_separation=0.5 * period,
-            smooth=0.0,
-        )
-        if idx.shape[0] >= 4 or level_rel >= 1.0:
-            break
-    if idx.shape[0] >= 2:
-        level = level_rel * float(np.percentile(sig, percentile))
-        t_stop = t[idx]
-        w = np.clip(1.0 - stop_speed / level, 0.05, 1.0)
-    else:
-        # No clear stops: align the beats with the slow moments of the signal.
-        t_stop = np.zeros(0)
-        w = np.maximum(float(np.median(sig)) - sig, 0.0) + 1e-12
-    offset = _phase(t_stop if t_stop.size else t, w, period)
-    k = np.arange(
-        math.ceil((times[0] - offset) / period - 1e-9),
-        math.floor((times[-1] - offset) / period + 1e-9) + 1,
-    )
-    beat_t = offset + period * k
-    for i, bt in enumerate(beat_t):
-        near = np.flatnonzero(np.abs(t_stop - bt) <= snap * period)
-        if near.size:
-            beat_t[i] = t_stop[near[np.argmin(np.abs(t_stop[near] - bt))]]
+    beat_t = _beats_on_stops(sig, t, times, bpm, threshold, percentile, snap)
     if beat_t.shape[0] < 2:
         raise RetempoError(
             f"data: the motion ({span:.3g} s) is shorter than two beats at {bpm:.4g} BPM"
