@@ -203,20 +203,26 @@ def _rest_positions(motion: Motion) -> FloatArray:
     return pos
 
 
-def _solve(
-    kin: Kinematics, robot: Robot, human: Human, iterations: int
-) -> tuple[FloatArray, RetargetReport]:
-    n = human.torso_frame.shape[0]
-    lower = np.asarray(robot.limits.lower, dtype=np.float64)
-    upper = np.asarray(robot.limits.upper, dtype=np.float64)
-    driven = set(robot.indices(robot.upper_body).tolist())
-    rest = np.asarray(robot.rest_pose, dtype=np.float64)
-    segs = robot.segments
-    # Zero pose (clipped into the limits): where the torso/head frames are defined.
-    zero = np.clip(np.zeros_like(rest), lower, upper)
+@dataclass
+class _Chains:
+    """The robot's bodies and driven joints that the solve follows."""
 
+    b_upper: dict[str, tuple[int, int]]
+    b_fore: dict[str, tuple[int, int]]
+    arm_tops: dict[str, int]
+    pelvis: int
+    chest: int
+    neck: int
+    head: int
+    chest_joints: list[int]
+    neck_joints: list[int]
+
+
+def _chains(kin: Kinematics, robot: Robot, driven: set[int]) -> _Chains:
+    """Finds the chest (the lowest body both arms hang from), the pelvis, the
+    neck and head, and the driven joints between them."""
+    segs = robot.segments
     arm_tops: dict[str, int] = {}
-    arms: dict[str, Arm] = {}
     b_upper: dict[str, tuple[int, int]] = {}
     b_fore: dict[str, tuple[int, int]] = {}
     for s in ("left", "right"):
@@ -255,6 +261,28 @@ def _solve(
         if b in kin.path(chest, b):
             neck_joints.append(j)
             head_b = b if head_b < 0 or below(b, head_b) else head_b
+
+    return _Chains(
+        b_upper, b_fore, arm_tops, base_pelvis, chest, neck_b, head_b, chest_joints, neck_joints
+    )
+
+
+def _solve(
+    kin: Kinematics, robot: Robot, human: Human, iterations: int
+) -> tuple[FloatArray, RetargetReport]:
+    n = human.torso_frame.shape[0]
+    lower = np.asarray(robot.limits.lower, dtype=np.float64)
+    upper = np.asarray(robot.limits.upper, dtype=np.float64)
+    driven = set(robot.indices(robot.upper_body).tolist())
+    rest = np.asarray(robot.rest_pose, dtype=np.float64)
+    # Zero pose (clipped into the limits): where the torso/head frames are defined.
+    zero = np.clip(np.zeros_like(rest), lower, upper)
+
+    arms: dict[str, Arm] = {}
+    ch = _chains(kin, robot, driven)
+    b_upper, b_fore, arm_tops = ch.b_upper, ch.b_fore, ch.arm_tops
+    base_pelvis, chest, neck_b, head_b = ch.pelvis, ch.chest, ch.neck, ch.head
+    chest_joints, neck_joints = ch.chest_joints, ch.neck_joints
 
     q = np.tile(rest, (n, 1))
     for j in chest_joints + neck_joints:
