@@ -96,6 +96,54 @@ class _Prepared:
     asset_names: dict[str, str]  # asset name -> filename as the URDF wrote it
 
 
+def _principal_inertial(
+    inertial: Any, lname: str, repaired: list[str], lines: dict[Any, int]
+) -> tuple[Any, Any, Any] | None:
+    """Rewrites a link's ``<inertial>`` in its principal frame (always valid
+    for MuJoCo; a repaired tensor adds the link to ``repaired``). Returns the
+    ``(xyz, axes, size)`` of the box of uniform density with those moments,
+    which stands in for a collision mesh that cannot be read, or None."""
+    box: tuple[Any, Any, Any] | None = None
+    if inertial is None:
+        return None
+    mass_el, inertia_el = inertial.find("mass"), inertial.find("inertia")
+    mass = float(mass_el.get("value", "0")) if mass_el is not None else 0.0
+    if inertia_el is not None:
+        g = {k: float(inertia_el.get(k, "0")) for k in INERTIA}
+        tensor = np.array(
+            [
+                [g["ixx"], g["ixy"], g["ixz"]],
+                [g["ixy"], g["iyy"], g["iyz"]],
+                [g["ixz"], g["iyz"], g["izz"]],
+            ]
+        )
+        xyz, rot = _origin(inertial.find("origin"))
+        tensor = rot @ tensor @ rot.T
+        moments, axes, was_repaired = _principal(tensor, mass)
+        if was_repaired and mass > 0:
+            repaired.append(lname)
+        # Write the inertia in its principal frame: always valid for MuJoCo.
+        _set_origin(inertial, xyz, axes, lines)
+        inertia_el.attrib = {
+            "ixx": repr(float(moments[0])),
+            "iyy": repr(float(moments[1])),
+            "izz": repr(float(moments[2])),
+            "ixy": "0",
+            "ixz": "0",
+            "iyz": "0",
+        }
+        if mass > 0:
+            # Box of uniform density with these moments: a² = 6 (Ib + Ic - Ia) / m.
+            # Repaired (degenerate) inertias give needles; cap each side at three
+            # times the size of a water-dense cube of the same mass.
+            with np.errstate(over="ignore", invalid="ignore"):
+                sq = 6.0 / mass * (moments.sum() - 2.0 * moments)
+                cap = max(0.02, 3.0 * (mass / 1000.0) ** (1.0 / 3.0))
+                size = np.clip(np.sqrt(np.nan_to_num(np.maximum(sq, 0.0))), 0.01, cap)
+            box = (xyz, axes, size)
+    return box
+
+
 def _prepare(model: UrdfModel, meshes: MeshFinder) -> _Prepared:
     lines: dict[Any, int] = {}
     root = _clone(model.tree.getroot(), model.lines, lines)
@@ -132,44 +180,7 @@ def _prepare(model: UrdfModel, meshes: MeshFinder) -> _Prepared:
         lname = link.get("name", "")
         for vis in link.findall("visual"):
             link.remove(vis)
-        inertial = link.find("inertial")
-        box: tuple[Any, Any, Any] | None = None
-        if inertial is not None:
-            mass_el, inertia_el = inertial.find("mass"), inertial.find("inertia")
-            mass = float(mass_el.get("value", "0")) if mass_el is not None else 0.0
-            if inertia_el is not None:
-                g = {k: float(inertia_el.get(k, "0")) for k in INERTIA}
-                tensor = np.array(
-                    [
-                        [g["ixx"], g["ixy"], g["ixz"]],
-                        [g["ixy"], g["iyy"], g["iyz"]],
-                        [g["ixz"], g["iyz"], g["izz"]],
-                    ]
-                )
-                xyz, rot = _origin(inertial.find("origin"))
-                tensor = rot @ tensor @ rot.T
-                moments, axes, was_repaired = _principal(tensor, mass)
-                if was_repaired and mass > 0:
-                    repaired.append(lname)
-                # Write the inertia in its principal frame: always valid for MuJoCo.
-                _set_origin(inertial, xyz, axes, lines)
-                inertia_el.attrib = {
-                    "ixx": repr(float(moments[0])),
-                    "iyy": repr(float(moments[1])),
-                    "izz": repr(float(moments[2])),
-                    "ixy": "0",
-                    "ixz": "0",
-                    "iyz": "0",
-                }
-                if mass > 0:
-                    # Box of uniform density with these moments: a² = 6 (Ib + Ic - Ia) / m.
-                    # Repaired (degenerate) inertias give needles; cap each side at three
-                    # times the size of a water-dense cube of the same mass.
-                    with np.errstate(over="ignore", invalid="ignore"):
-                        sq = 6.0 / mass * (moments.sum() - 2.0 * moments)
-                        cap = max(0.02, 3.0 * (mass / 1000.0) ** (1.0 / 3.0))
-                        size = np.clip(np.sqrt(np.nan_to_num(np.maximum(sq, 0.0))), 0.01, cap)
-                    box = (xyz, axes, size)
+        box = _principal_inertial(link.find("inertial"), lname, repaired, lines)
         for col in link.findall("collision"):
             geom = col.find("geometry")
             mesh = None if geom is None else geom.find("mesh")
