@@ -29,6 +29,57 @@ DEFAULT_CONTROL_RATE = 200.0
 """[Hz] when the caller gives none: the 5 ms servo period of the HRP robot family."""
 
 
+def _limits(urdf: Any, joints: list[Any], default_velocity: float | None) -> JointLimits:
+    """The joints' limits; a joint without a positive finite velocity limit
+    takes ``default_velocity`` (with one warning), or is an error naming its line."""
+    velocity = []
+    defaulted = []
+    for j in joints:
+        v = j.velocity
+        if v is None or not (v > 0) or math.isinf(v):
+            if default_velocity is None:
+                at = f"{urdf.path}:{j.line}" if j.line else str(urdf.path)
+                raise RetempoError(
+                    f"{at}: joint {j.name!r} has no positive finite velocity limit"
+                    f" ({v!r}); pass default_velocity= [rad/s] to use a stated value"
+                )
+            v = float(default_velocity)
+            defaulted.append(j.name)
+        velocity.append(v)
+    if defaulted:
+        warnings.warn(
+            f"{urdf.path}: {len(defaulted)} joint(s) without a velocity limit"
+            f" ({', '.join(defaulted[:4])}); using {default_velocity} rad/s",
+            RobotWarning,
+            stacklevel=3,  # load_urdf's caller
+        )
+    names = [j.name for j in joints]
+    try:
+        limits = JointLimits(names, [j.lower for j in joints], [j.upper for j in joints], velocity)
+    except RetempoError as exc:
+        raise RetempoError(f"{urdf.path}: {exc}") from None
+    return limits
+
+
+def _rest(urdf: Any, names: list[str], limits: JointLimits, rest_pose: Any) -> Any:
+    """The rest pose [rad]: a mapping by joint name (others 0, clipped into
+    the limits) or one value per joint."""
+    if rest_pose is None or isinstance(rest_pose, Mapping):
+        given = dict(rest_pose or {})
+        unknown = [j for j in given if j not in limits]
+        if unknown:
+            raise RetempoError(f"{urdf.path}: rest_pose names unknown joint {unknown[0]!r}")
+        rest = np.array([float(given.get(j, 0.0)) for j in names])
+        rest = np.clip(rest, limits.lower, limits.upper)
+    else:
+        rest = np.asarray(rest_pose, dtype=float)
+        if rest.shape != (len(names),):
+            raise RetempoError(
+                f"{urdf.path}: rest_pose has shape {rest.shape}, expected ({len(names)},)"
+            )
+    return rest
+
+
 def load_urdf(
     path: str | Path,
     *,
@@ -79,45 +130,9 @@ def load_urdf(
         raise RetempoError(
             f"{urdf.at(urdf.tree.getroot())}: no revolute, continuous or prismatic joints"
         )
-    velocity = []
-    defaulted = []
-    for j in joints:
-        v = j.velocity
-        if v is None or not (v > 0) or math.isinf(v):
-            if default_velocity is None:
-                at = f"{urdf.path}:{j.line}" if j.line else str(urdf.path)
-                raise RetempoError(
-                    f"{at}: joint {j.name!r} has no positive finite velocity limit"
-                    f" ({v!r}); pass default_velocity= [rad/s] to use a stated value"
-                )
-            v = float(default_velocity)
-            defaulted.append(j.name)
-        velocity.append(v)
-    if defaulted:
-        warnings.warn(
-            f"{urdf.path}: {len(defaulted)} joint(s) without a velocity limit"
-            f" ({', '.join(defaulted[:4])}); using {default_velocity} rad/s",
-            RobotWarning,
-            stacklevel=2,
-        )
     names = [j.name for j in joints]
-    try:
-        limits = JointLimits(names, [j.lower for j in joints], [j.upper for j in joints], velocity)
-    except RetempoError as exc:
-        raise RetempoError(f"{urdf.path}: {exc}") from None
-    if rest_pose is None or isinstance(rest_pose, Mapping):
-        given = dict(rest_pose or {})
-        unknown = [j for j in given if j not in limits]
-        if unknown:
-            raise RetempoError(f"{urdf.path}: rest_pose names unknown joint {unknown[0]!r}")
-        rest = np.array([float(given.get(j, 0.0)) for j in names])
-        rest = np.clip(rest, limits.lower, limits.upper)
-    else:
-        rest = np.asarray(rest_pose, dtype=float)
-        if rest.shape != (len(names),):
-            raise RetempoError(
-                f"{urdf.path}: rest_pose has shape {rest.shape}, expected ({len(names)},)"
-            )
+    limits = _limits(urdf, joints, default_velocity)
+    rest = _rest(urdf, names, limits, rest_pose)
     stats: dict[str, Any] = {}
     with mujoco_warnings(urdf.path):
         model = build_mujoco_model(
