@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
-from test_guarantee import _motion, _naive_peak, _target
 
 import retempo
+from retempo import testing as rt
 from retempo.errors import InfeasibleError, RetempoError
 
 
@@ -44,12 +44,14 @@ def _jumps(result, t: np.ndarray, e: float) -> np.ndarray:
     )
 )
 def test_scaled_output_is_c2_across_segments_and_blends(p):
-    traj, grid, q = _motion(p["seed"], p["joints"], p["beats"], p["bpm"], 0.0, p["fmax"])
-    peak = _naive_peak(q) * p["speed"]
+    traj, grid = rt.dance(p["seed"], p["joints"], p["beats"], p["bpm"], 0.0, p["fmax"])
+    q = traj.positions
+    # The naive playback's peak speed [rad/s] at 100 Hz, at the target speed.
+    peak = (np.abs(np.diff(q, axis=0)).max(axis=0) * 100.0 + 1e-6) * p["speed"]
     acc = None if p["afrac"] is None else p["afrac"] * 40.0 * peak
     lo, hi = q.min(axis=0) - 0.1, q.max(axis=0) + 0.1
     limits = retempo.JointLimits(traj.joint_names, lo, hi, p["vfrac"] * peak, acc)
-    target = _target(grid, p["speed"], p["tempo"], np.random.default_rng(p["seed"]))
+    target = rt.target_grid(grid, p["speed"], p["tempo"], p["seed"])
     try:
         result = retempo.scale(
             traj,
