@@ -350,6 +350,64 @@ def _check_joint(src: Src, el: Any, where: str, jtype: str) -> tuple[float, floa
     return lower, upper, velocity, effort
 
 
+def _one_tree(
+    src: Src,
+    root: Any,
+    links: list[str],
+    link_el: dict[str, Any],
+    parent_of: dict[str, str],
+    parent_joint: dict[str, Any],
+) -> str:
+    """The root link, after checking that the links form one tree (one link
+    without a parent, every link reachable from it); errors name the element."""
+    roots = [link for link in links if link not in parent_of]
+    if len(roots) != 1:
+        if roots:
+            raise src.error(
+                link_el[roots[1]],
+                f"the links must form one tree; links without a parent joint: {', '.join(roots)}",
+            )
+        raise src.error(root, "the links must form one tree; every link has a parent (a cycle)")
+    # A cycle somewhere below the root would leave links unreachable.
+    children: dict[str, list[str]] = {}
+    for child, parent in parent_of.items():
+        children.setdefault(parent, []).append(child)
+    reach, stack = set(), [roots[0]]
+    while stack:
+        link = stack.pop()
+        reach.add(link)
+        stack.extend(children.get(link, []))
+    if len(reach) != len(links):
+        lost = next(link for link in links if link not in reach)
+        raise src.error(
+            parent_joint[lost],
+            f"link {lost!r} is not connected to root {roots[0]!r} (its joints form a cycle)",
+        )
+    return roots[0]
+
+
+def _mimics(path: Path, joints: list[UrdfJoint]) -> dict[str, tuple[str, float, float]]:
+    """``{joint: (leader, multiplier, offset)}`` of the mimic joints, each
+    leader a movable joint that mimics no other."""
+    by_name = {j.name: j for j in joints}
+    mimic_map: dict[str, tuple[str, float, float]] = {}
+    for j in joints:
+        if j.mimic is None:
+            continue
+        leader = by_name.get(j.mimic[0])
+        where = f"{path}:{j.line}" if j.line else str(path)
+        if leader is None or leader.type not in _ACTUATED:
+            raise RetempoError(
+                f"{where}: joint {j.name!r} mimics {j.mimic[0]!r}, not a movable joint"
+            )
+        if leader.mimic is not None:
+            raise RetempoError(
+                f"{where}: joint {j.name!r} mimics {leader.name!r}, itself a mimic joint"
+            )
+        mimic_map[j.name] = j.mimic
+    return mimic_map
+
+
 def parse_urdf(path: str | Path) -> UrdfModel:
     """Read and check a URDF file.
 
@@ -434,52 +492,15 @@ def parse_urdf(path: str | Path) -> UrdfModel:
                 name, jtype, parent, child, lower, upper, velocity, effort, mimic, lines.get(el)
             )
         )
-    roots = [link for link in links if link not in parent_of]
-    if len(roots) != 1:
-        if roots:
-            raise src.error(
-                link_el[roots[1]],
-                f"the links must form one tree; links without a parent joint: {', '.join(roots)}",
-            )
-        raise src.error(root, "the links must form one tree; every link has a parent (a cycle)")
-    # A cycle somewhere below the root would leave links unreachable.
-    children: dict[str, list[str]] = {}
-    for child, parent in parent_of.items():
-        children.setdefault(parent, []).append(child)
-    reach, stack = set(), [roots[0]]
-    while stack:
-        link = stack.pop()
-        reach.add(link)
-        stack.extend(children.get(link, []))
-    if len(reach) != len(links):
-        lost = next(link for link in links if link not in reach)
-        raise src.error(
-            parent_joint[lost],
-            f"link {lost!r} is not connected to root {roots[0]!r} (its joints form a cycle)",
-        )
-    by_name = {j.name: j for j in joints}
-    mimic_map: dict[str, tuple[str, float, float]] = {}
-    for j in joints:
-        if j.mimic is None:
-            continue
-        leader = by_name.get(j.mimic[0])
-        where = f"{path}:{j.line}" if j.line else str(path)
-        if leader is None or leader.type not in _ACTUATED:
-            raise RetempoError(
-                f"{where}: joint {j.name!r} mimics {j.mimic[0]!r}, not a movable joint"
-            )
-        if leader.mimic is not None:
-            raise RetempoError(
-                f"{where}: joint {j.name!r} mimics {leader.name!r}, itself a mimic joint"
-            )
-        mimic_map[j.name] = j.mimic
+    root_link = _one_tree(src, root, links, link_el, parent_of, parent_joint)
+    mimic_map = _mimics(path, joints)
     return UrdfModel(
         name=root.get("name") or path.stem,
         path=path,
         tree=ET.ElementTree(root),
         links=links,
         joints=joints,
-        root_link=roots[0],
+        root_link=root_link,
         mimic=mimic_map,
         lines=lines,
     )
