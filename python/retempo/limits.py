@@ -203,6 +203,19 @@ class JointLimits:
         acc = None if self.acceleration is None else self.acceleration[idx]
         return JointLimits(names, self.lower[idx], self.upper[idx], self.velocity[idx], acc)
 
+    def kernel(self) -> Any:
+        """These limits as the Rust kernels take them (``retempo._core.Limits``,
+        validated there once)."""
+        from . import _core
+
+        acc = None if self.acceleration is None else np.ascontiguousarray(self.acceleration)
+        return _core.Limits(
+            np.ascontiguousarray(self.lower),
+            np.ascontiguousarray(self.upper),
+            np.ascontiguousarray(self.velocity),
+            acc,
+        )
+
     def with_margin(self, fraction: float) -> JointLimits:
         """Limits shrunk by ``fraction`` (0 <= fraction < 1).
 

@@ -162,7 +162,7 @@ class Performer(Tempo, Planning):
         # Built once: the kernel's limits, those of plans that keep a share of
         # the rates (per margin, see _make_plan) and the transitions' (their
         # positions need none, see _transition_ok).
-        self._core_limits = _core.Limits(self._lo_b, self._hi_b, self._vel, self._acc)
+        self._core_limits = lim.kernel()
         self._kept_rates: dict[float, Any] = {}
         self._transition_limits = _core.Limits(-free, free, self._vel, self._acc)
 

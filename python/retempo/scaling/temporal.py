@@ -544,12 +544,7 @@ def scale(
     )
     lim = plan.limits
     # Validated once for every kernel run (the stretch rounds keep the limits).
-    kernel_limits = _core.Limits(
-        np.ascontiguousarray(lim.lower),
-        np.ascontiguousarray(lim.upper),
-        np.ascontiguousarray(lim.velocity),
-        None if lim.acceleration is None else np.ascontiguousarray(lim.acceleration),
-    )
+    kernel_limits = lim.kernel()
     # The source motion of the scaled joints (re-resolving for a stretch
     # keeps both): the fit works on a copy kept inside the range, keyposes
     # are measured against this one.
