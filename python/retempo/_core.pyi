@@ -228,9 +228,12 @@ def scale_layers(
     blend: float | None = None,
     max_iterations: int | None = None,
     fail_fast: bool = False,
+    exact_maxima: bool = True,
 ) -> Scaled:
     """The weight search of Sec. III-B. Options left out take the core's
-    defaults (4x oversampling, margin 1e-6, quarter-beat blends, 100 sweeps)."""
+    defaults (4x oversampling, margin 1e-6, quarter-beat blends, 100 sweeps).
+    With ``exact_maxima=False`` the verdict is still exact, but the reported
+    maxima are sound upper bounds rather than closed to 2e-13."""
 
 # The time warp (retempo_core::warp).
 def warp_evaluate(

@@ -97,6 +97,8 @@ class Planning:
                 blend=self._blend,
                 # An infeasible plan is degraded from its complete search.
                 fail_fast=not complete,
+                # Plans need the exact verdict, not exact maxima.
+                exact_maxima=False,
             )
         except RetempoError as exc:
             self.log.append(

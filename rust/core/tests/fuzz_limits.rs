@@ -8,7 +8,8 @@
 //! counted), a sum of 1-3 sinusoids per joint sampled at 60-240 Hz and fitted
 //! with [`fit_hierarchy`] (2-6 levels on a one-beat grid; the reference a
 //! rest pose or layer 0), limits relative to the motion's own peaks, random
-//! options, segments of 1, 1/2 or 1/4 beat and a speed of 0.5-2.
+//! options (a quarter of them with the maxima only bounded, as the
+//! performer runs), segments of 1, 1/2 or 1/4 beat and a speed of 0.5-2.
 //!
 //! Cost: every case pays ~2.5 ms of CPU whatever its size (the search, the
 //! exact verification, the fit), and more with its output samples. So the
@@ -24,8 +25,8 @@
 //!    within 1 % of a limit (zooming in on their local maxima);
 //! 3. every `Status::Infeasible(v)` is genuine: the output at `v.time` is
 //!    `v.value`, beyond `v.limit`, which is the joint's own limit;
-//! 4. the exact maxima of `Scaled::verification()` bound every dense sample
-//!    and are close to the (locally refined) dense maxima;
+//! 4. the maxima of `Scaled::verification()` bound every dense sample and,
+//!    where exact, are close to the (locally refined) dense maxima;
 //! 5. a joint with plainly feasible limits (speed <= 1, velocity limit >= 2x
 //!    its peak, 50 % room around its range, no or a loose acceleration
 //!    limit) is Ok everywhere.
@@ -181,6 +182,8 @@ struct Case {
     blend: f64,
     /// Segments per beat: 1, 2 or 4.
     per_beat: usize,
+    /// `Options::exact_maxima` (the performer's plans run without).
+    exact_maxima: bool,
 }
 
 impl Case {
@@ -306,6 +309,7 @@ impl Case {
             blend,
             per_beat,
             rate: MIN_RATE,
+            exact_maxima: true,
         };
         let duration = c.source_times()[beats] / speed;
         let tempo = beats as f64 / duration;
@@ -317,6 +321,7 @@ impl Case {
             (MIN_RATE, want.min(MAX_RATE))
         };
         c.rate = g.log_range(lo, hi);
+        c.exact_maxima = !g.chance(0.25);
         c
     }
 
@@ -570,6 +575,7 @@ fn run_case(c: &Case, verbose: bool) -> Outcome {
         oversample: c.oversample,
         margin: c.margin,
         blend: c.blend,
+        exact_maxima: c.exact_maxima,
         ..Options::new(c.rate)
     };
     if verbose {
@@ -804,7 +810,7 @@ fn run_case(c: &Case, verbose: bool) -> Outcome {
     match r.verification() {
         None => fail.push("no verification".to_string()),
         Some(ver) => {
-            if !ver.exact {
+            if !ver.exact && c.exact_maxima {
                 counts.inexact = 1;
             }
             for (j, d) in dmax.iter().enumerate() {

@@ -170,7 +170,7 @@ impl PyScaled {
 #[pyfunction]
 #[pyo3(signature = (layers, origin, spacing, reference, reference_origin, reference_spacing,
     limits, boundaries, beat_times, *, rate, oversample=None, margin=None, blend=None,
-    max_iterations=None, fail_fast=false))]
+    max_iterations=None, fail_fast=false, exact_maxima=true))]
 #[allow(clippy::too_many_arguments)]
 fn scale_layers<'py>(
     py: Python<'py>,
@@ -189,6 +189,7 @@ fn scale_layers<'py>(
     blend: Option<f64>,
     max_iterations: Option<usize>,
     fail_fast: bool,
+    exact_maxima: bool,
 ) -> PyResult<PyScaled> {
     let joints = reference.shape()[1];
     let mut curves = Vec::with_capacity(layers.len());
@@ -231,6 +232,7 @@ fn scale_layers<'py>(
     options.blend = blend.unwrap_or(options.blend);
     options.max_iterations = max_iterations.unwrap_or(options.max_iterations);
     options.fail_fast = fail_fast;
+    options.exact_maxima = exact_maxima;
     let inner = py
         .detach(|| {
             let warp = TimeWarp::new(times)?;

@@ -172,6 +172,10 @@ pub struct Options {
     /// says that the run is infeasible (its levels and other statuses are
     /// incomplete). For callers that would discard such a run anyway.
     pub fail_fast: bool,
+    /// Close the reported maxima to a relative 2e-13 (else they are sound
+    /// upper bounds). The verdict is exact either way; a caller that needs
+    /// only the verdict, such as the performer, saves most of the check.
+    pub exact_maxima: bool,
 }
 
 impl Options {
@@ -185,6 +189,7 @@ impl Options {
             blend: 0.25,
             max_iterations: 100,
             fail_fast: false,
+            exact_maxima: true,
         }
     }
 }
@@ -224,7 +229,7 @@ pub fn scale(
         return Ok(res);
     }
     for retry in 0..4 {
-        let v = res.verify(limits)?;
+        let v = res.verify_with(limits, opts.exact_maxima)?;
         if v.feasible() || !res.feasible() || retry == 3 {
             res.adopt(v);
             return Ok(res);

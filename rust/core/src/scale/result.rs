@@ -25,6 +25,12 @@ impl Scaled {
 
     /// Verifies the output exactly over the segments' range under `limits`.
     pub fn verify(&self, limits: &Limits) -> Result<Verification> {
+        self.verify_with(limits, true)
+    }
+
+    /// [`Scaled::verify`], with the maxima closed exactly or only bounded
+    /// (see [`Options::exact_maxima`]).
+    pub(super) fn verify_with(&self, limits: &Limits, exact_maxima: bool) -> Result<Verification> {
         limits.validate(self.model.joints)?;
         let b = &self.model.bounds;
         Ok(verify::verify(
@@ -33,6 +39,7 @@ impl Scaled {
             limits,
             b[0],
             b[b.len() - 1],
+            exact_maxima,
         ))
     }
 

@@ -803,6 +803,52 @@ proptest::proptest! {
             }
         }
     }
+
+    /// Without exact maxima the verdict is the same, and the maxima
+    /// reported bound the exact ones from above.
+    #[test]
+    fn bounded_maxima_keep_the_verdict(
+        speed in 0.5f64..2.0,
+        vfrac in 0.3f64..1.5,
+        afrac in proptest::option::of(0.3f64..1.5),
+        jitter in 0.0f64..0.08,
+        phase in 0.0f64..6.0,
+    ) {
+        let beats = 6;
+        let st = setup_with(2, beats, 3, &[0.0, 0.0], |j, x| 0.3 * (4.3 * x + phase + j as f64).sin());
+        let mut t = vec![0.0];
+        for i in 0..beats {
+            t.push(t[i] + (0.5 + jitter * (phase + 1.9 * i as f64).sin()) / speed);
+        }
+        let warp = TimeWarp::new(&t).unwrap();
+        let probe: Vec<f64> = (0..=2000).map(|i| t[beats] * i as f64 / 2000.0).collect();
+        let v = full_peak(&st, &warp, &probe, 1);
+        let a = full_peak(&st, &warp, &probe, 2);
+        let vmax = [vfrac * v[0], vfrac * v[1]];
+        let amax = afrac.map(|f| [f * a[0], f * a[1]]);
+        let limits = Limits {
+            lower: &[-0.31, -0.35],
+            upper: &[0.33, 0.31],
+            velocity: &vmax,
+            acceleration: amax.as_ref().map(|x| &x[..]),
+        };
+        let exact = Options::new(120.0);
+        let bounded = Options { exact_maxima: false, ..exact };
+        let run = |o: &Options| {
+            scale(&st.curves(), &st.reference(), 2, &limits, &st.boundaries(), &warp, o).unwrap()
+        };
+        let (e, b) = (run(&exact), run(&bounded));
+        proptest::prop_assert_eq!(e.status(), b.status());
+        let (ve, vb) = (e.verification().unwrap(), b.verification().unwrap());
+        proptest::prop_assert!(!vb.exact);
+        for j in 0..2 {
+            let slack = |x: f64| 1e-12 * x.abs().max(1.0);
+            proptest::prop_assert!(vb.position_max[j] >= ve.position_max[j] - slack(ve.position_max[j]));
+            proptest::prop_assert!(vb.position_min[j] <= ve.position_min[j] + slack(ve.position_min[j]));
+            proptest::prop_assert!(vb.velocity_max[j] >= ve.velocity_max[j] * (1.0 - 1e-12));
+            proptest::prop_assert!(vb.acceleration_max[j] >= ve.acceleration_max[j] * (1.0 - 1e-12));
+        }
+    }
 }
 
 /// `cargo test -p retempo-core --release -- --ignored --nocapture bench_`

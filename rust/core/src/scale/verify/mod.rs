@@ -44,6 +44,9 @@ enum WarpPart {
     Piece {
         t0: f64,
         h: f64,
+        /// The piece's beat index `i`.
+        beat: f64,
+        w: Poly,
         w1: Poly,
         w2: Poly,
         w3: Poly,
@@ -74,10 +77,62 @@ impl WarpPart {
         Self::Piece {
             t0: t[i],
             h: t[i + 1] - t[i],
+            beat: i as f64,
+            w,
             w1,
             w2,
             w3: w2.deriv(),
         }
+    }
+
+    /// `(tau, u', u'')` where the warp reaches beat `u`, for `u` in the
+    /// interval whose ends are reached at output times `ta`, `tb`: Newton in
+    /// the piece's own parameter from the bracket those ends give, which
+    /// needs none of the search over pieces of [`TimeWarp::inverse`]. (On
+    /// a linear part only the rates are meaningful; callers take the time
+    /// from the interval's ends.)
+    fn point(&self, u: f64, ta: f64, tb: f64) -> (f64, f64, f64) {
+        let (t0, h, beat, w, w1, w2) = match *self {
+            Self::Piece {
+                t0,
+                h,
+                beat,
+                w,
+                w1,
+                w2,
+                ..
+            } => (t0, h, beat, w, w1, w2),
+            Self::Linear(r) => return (f64::NAN, r, 0.0),
+        };
+        let y = u - beat;
+        let (mut lo, mut hi) = (((ta - t0) / h).max(0.0), ((tb - t0) / h).min(1.0));
+        let (wl, wh) = (w.eval(lo), w.eval(hi));
+        let mut s = if wh > wl {
+            (lo + (y - wl) / (wh - wl) * (hi - lo)).clamp(lo, hi)
+        } else {
+            lo
+        };
+        for _ in 0..60 {
+            let f = w.eval(s) - y;
+            if f == 0.0 {
+                break;
+            }
+            if f > 0.0 {
+                hi = s;
+            } else {
+                lo = s;
+            }
+            let mut next = s - f / w1.eval(s);
+            if !(next >= lo && next <= hi) {
+                next = 0.5 * (lo + hi);
+            }
+            let step = (next - s).abs();
+            s = next;
+            if step <= 4.0 * f64::EPSILON || hi - lo <= 4.0 * f64::EPSILON {
+                break;
+            }
+        }
+        (t0 + s * h, w1.eval(s) / h, w2.eval(s) / (h * h))
     }
 
     /// Enclosures of `u'`, `u''` and `u'''` for output times in `[tau0, tau1]`.
@@ -88,7 +143,9 @@ impl WarpPart {
                 u2: (0.0, 0.0),
                 u3: (0.0, 0.0),
             },
-            Self::Piece { t0, h, w1, w2, w3 } => {
+            Self::Piece {
+                t0, h, w1, w2, w3, ..
+            } => {
                 // A little slack absorbs the inverse's round-off.
                 let s0 = ((tau0 - t0) / h - 1e-15).max(0.0);
                 let s1 = ((tau1 - t0) / h + 1e-15).min(1.0).max(s0);
@@ -123,6 +180,55 @@ const NO_RATES: Rates = Rates {
     u2: (0.0, 0.0),
     u3: (0.0, 0.0),
 };
+
+/// Dyadic points `k / 2^MEMO_BITS` whose warp values are kept per interval.
+const MEMO_BITS: i32 = 10;
+
+/// The warp at the points branch and bound visits on one interval: the same
+/// dyadic points recur for every joint and quantity, and each costs a
+/// Newton solve.
+struct WarpMemo {
+    stamp: std::cell::Cell<u32>,
+    slots: std::cell::RefCell<Vec<(u32, f64, f64, f64)>>,
+}
+
+impl WarpMemo {
+    fn new() -> Self {
+        Self {
+            stamp: std::cell::Cell::new(0),
+            slots: std::cell::RefCell::new(vec![(0, 0.0, 0.0, 0.0); (1 << MEMO_BITS) + 1]),
+        }
+    }
+
+    /// Forget the previous interval's points.
+    fn next(&self) {
+        self.stamp.set(self.stamp.get().wrapping_add(1).max(1));
+    }
+
+    /// `(tau, u', u'')` at `x` in [0, 1] of interval `iv` (a warp piece).
+    fn at(&self, iv: &Interval, x: f64) -> (f64, f64, f64) {
+        if x <= 0.0 {
+            return (iv.ta, iv.rate0.0, iv.rate0.1);
+        }
+        if x >= 1.0 {
+            return (iv.tb, iv.rate1.0, iv.rate1.1);
+        }
+        let y = x * f64::from(1u32 << MEMO_BITS);
+        let slot = (y == y.floor()).then_some(y as usize);
+        let stamp = self.stamp.get();
+        if let Some(k) = slot {
+            let (st, tau, u1, u2) = self.slots.borrow()[k];
+            if st == stamp {
+                return (tau, u1, u2);
+            }
+        }
+        let v = iv.warp.point(iv.ua + x * iv.du, iv.ta, iv.tb);
+        if let Some(k) = slot {
+            self.slots.borrow_mut()[k] = (stamp, v.0, v.1, v.2);
+        }
+        v
+    }
+}
 
 /// Which quantity of a joint is maximised.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -201,13 +307,18 @@ fn limit_of(limits: &Limits, q: Quantity, j: usize) -> (f64, f64) {
 }
 
 /// The exact verification of the output of `model` with `baked` over the
-/// beats `[u_lo, u_hi]`.
+/// beats `[u_lo, u_hi]`. With `exact_maxima` false only the verdict is
+/// exact: refinement stops once a value can no longer break its limit, and
+/// the maxima reported are the enclosures' sound upper bounds (`exact` is
+/// then false). The performer needs only the verdict, and most of the cost
+/// is in closing the maxima to [`TOL`].
 pub(super) fn verify(
     model: &Model,
     baked: &Baked,
     limits: &Limits,
     u_lo: f64,
     u_hi: f64,
+    exact_maxima: bool,
 ) -> Verification {
     use rayon::prelude::*;
     let jn = model.joints;
@@ -247,17 +358,24 @@ pub(super) fn verify(
             for iv in ivs {
                 output_polys(model, baked, iv, &mut polys);
                 let rates = iv.warp.rates(iv.ta, iv.tb);
+                // The midpoint's value gives the mean-value form, which
+                // spares pass 2 most intervals.
+                let (_, m1, m2) = match iv.warp {
+                    WarpPart::Linear(r) => (0.0, r, 0.0),
+                    WarpPart::Piece { .. } => iv.warp.point(iv.ua + 0.5 * iv.du, iv.ta, iv.tb),
+                };
                 for (j, p) in polys.iter().enumerate() {
                     let f = Funcs::new(p, iv.du);
                     let (lo, hi) = p.hull();
                     for (qi, &q) in quantities.iter().enumerate() {
                         let a = f.value(q, 0.0, iv.rate0.0, iv.rate0.1).0;
                         let b = f.value(q, 1.0, iv.rate1.0, iv.rate1.1).0;
-                        low[qi][j] = low[qi][j].max(a).max(b);
+                        let (m, signed) = f.value(q, 0.5, m1, m2);
+                        low[qi][j] = low[qi][j].max(a).max(b).max(m);
                         tops.push(match q {
                             Quantity::PosMax => hi,
                             Quantity::PosMin => -lo,
-                            _ => f.bound(q, 0.0, 1.0, rates, None),
+                            _ => f.bound(q, 0.0, 1.0, rates, Some(signed)),
                         });
                     }
                 }
@@ -273,6 +391,27 @@ pub(super) fn verify(
             }
         }
     }
+    // Sound upper bounds of the maxima from the enclosures alone.
+    let mut ceiling = empty();
+    if !exact_maxima {
+        for (_, tops) in &firsts {
+            for (k, &t) in tops.iter().enumerate() {
+                let (j, qi) = ((k / nq) % jn, k % nq);
+                ceiling[qi][j] = ceiling[qi][j].max(t);
+            }
+        }
+    }
+    // Without exact maxima, pruning compares with the limit only.
+    let prune_floor = if exact_maxima {
+        floor.clone()
+    } else {
+        [
+            vec![f64::INFINITY; jn],
+            vec![f64::INFINITY; jn],
+            vec![f64::INFINITY; jn],
+            vec![f64::INFINITY; jn],
+        ]
+    };
     let lims: Vec<(f64, f64)> = (0..jn)
         .flat_map(|j| quantities.iter().map(move |&q| limit_of(limits, q, j)))
         .collect();
@@ -283,12 +422,13 @@ pub(super) fn verify(
         .zip(&firsts)
         .map(|(ivs, (_, tops))| {
             let mut part = Part {
-                best: floor.clone(),
+                best: prune_floor.clone(),
                 worst: Vec::new(),
                 exact: true,
             };
             let mut polys = vec![Poly::new(&[0.0]); jn];
             let mut stack = Vec::new();
+            let memo = WarpMemo::new();
             for (n, iv) in ivs.iter().enumerate() {
                 let tops = &tops[n * jn * nq..(n + 1) * jn * nq];
                 let wanted = |j: usize, qi: usize, best: &[Vec<f64>; 4]| {
@@ -298,6 +438,7 @@ pub(super) fn verify(
                     continue;
                 }
                 output_polys(model, baked, iv, &mut polys);
+                memo.next();
                 for (j, p) in polys.iter().enumerate() {
                     let f = Funcs::new(p, iv.du);
                     for (qi, &q) in quantities.iter().enumerate() {
@@ -307,7 +448,7 @@ pub(super) fn verify(
                         let (lim, tol) = lims[j * nq + qi];
                         let top = tops[j * nq + qi];
                         let best = &mut part.best[qi][j];
-                        let found = maximise(&f, q, iv, model, lim, best, top, &mut stack);
+                        let found = maximise(&f, q, iv, &memo, lim, best, top, &mut stack);
                         part.exact &= found.exact;
                         // Beyond the limit (conservatively: by the bound); the
                         // value reported is one the output reaches.
@@ -321,11 +462,21 @@ pub(super) fn verify(
             part
         })
         .collect();
-    let mut best = floor;
+    let mut best = if exact_maxima { floor } else { ceiling };
     let mut worst: Vec<Option<(Violation, f64)>> = vec![None; model.n_segments() * jn];
     let mut exact = true;
     for part in parts {
-        exact &= part.exact;
+        exact &= part.exact && exact_maxima;
+        if !exact_maxima {
+            // `part.best` holds the pruning sentinels, not values.
+            for (k, v, rel) in part.worst {
+                let slot = &mut worst[k];
+                if slot.is_none_or(|(_, e)| rel > e) {
+                    *slot = Some((v, rel));
+                }
+            }
+            continue;
+        }
         for (x, y) in best.iter_mut().zip(&part.best) {
             for (p, q) in x.iter_mut().zip(y) {
                 *p = p.max(*q);
@@ -489,13 +640,12 @@ fn maximise(
     f: &Funcs,
     q: Quantity,
     iv: &Interval,
-    model: &Model,
+    warp: &WarpMemo,
     lim: f64,
     best: &mut f64,
     top: f64,
     stack: &mut Vec<(f64, f64, f64)>,
 ) -> Found {
-    let warp = &model.warp;
     let tau_of = |x: f64| {
         if x <= 0.0 {
             iv.ta
@@ -504,7 +654,7 @@ fn maximise(
         } else if let WarpPart::Linear(_) = iv.warp {
             iv.ta + x * (iv.tb - iv.ta)
         } else {
-            warp.inverse(iv.ua + x * iv.du)
+            warp.at(iv, x).0
         }
     };
     let at = |x: f64| -> (f64, f64) {
@@ -512,7 +662,7 @@ fn maximise(
             (Quantity::PosMax | Quantity::PosMin, _) => f.value(q, x, 0.0, 0.0),
             (_, WarpPart::Linear(r)) => f.value(q, x, r, 0.0),
             _ => {
-                let [_, u1, u2, _] = warp.eval(tau_of(x));
+                let (_, u1, u2) = warp.at(iv, x);
                 f.value(q, x, u1, u2)
             }
         }
