@@ -409,6 +409,7 @@ trajectory_type = _OutputFile(TRAJECTORY_SUFFIXES, "the trajectory")
 
 
 report_type = _OutputFile(REPORT_SUFFIXES, "the report")
+table_type = _OutputFile(REPORT_SUFFIXES, "the table")
 
 
 render_type = _OutputFile(_render_suffixes, "the rendering")

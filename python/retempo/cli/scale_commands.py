@@ -22,6 +22,7 @@ from .app import (
     render_type,
     report_type,
     summary_text,
+    table_type,
     trajectory_type,
     with_plugin_options,
     with_scale_options,
@@ -208,6 +209,12 @@ def _fig8_original_and_result(
     type=plot_type,
     help="Fig. 8-style plot of ours against the baselines (.png, .pdf, .svg).",
 )
+@click.option(
+    "--json",
+    "json_path",
+    type=table_type,
+    help="Also write the table, with each keypose's error, as JSON.",
+)
 @policy_option
 def compare_cmd(
     motion: str,
@@ -220,6 +227,7 @@ def compare_cmd(
     source_bpm: float | None,
     source_beats: str | None,
     plot_path: str | None,
+    json_path: str | None,
     policy: str,
 ) -> None:
     """Compare retempo's scaling with the naive, clip and Pollard baselines.
@@ -229,7 +237,7 @@ def compare_cmd(
     """
     from ..scaling.compare import compare
 
-    check_outputs(plot=plot_path)
+    check_outputs(plot=plot_path, json=json_path)
     robot, traj, source, target = prepare(
         motion, skeleton, fps, robot_name, speed, bpm, beats_file, source_bpm, source_beats
     )
@@ -238,6 +246,9 @@ def compare_cmd(
         with _progress.step("comparing"):
             table = compare(traj, source, robot=robot, policy=policy, **target)
         click.echo(table.format())
+        if json_path:
+            table.save(json_path)
+            written.add(json_path)
         if plot_path:
             with _progress.step("plotting"):
                 fig8_against_baselines(table, robot, plot_path)

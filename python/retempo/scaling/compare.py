@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 import inspect
+import json
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from .._interp import interp_rows
+from .._io import atomic_write_text
 from ..errors import InfeasibleError
 from ..trajectory import JointTrajectory
 from . import baselines
 from .decomposition import keypose_beats
+from .measures import keypose_errors, plateau, range_kept
 from .plan import resolve
 from .temporal import infeasible_policy, scale
 
@@ -28,7 +31,7 @@ _SCALE_POLICY: str = inspect.signature(scale).parameters["policy"].default
 class Comparison:
     """One row per method; see :meth:`format`."""
 
-    rows: dict[str, dict[str, float]]
+    rows: dict[str, dict[str, Any]]
     trajectories: dict[str, JointTrajectory]
     joints: tuple[str, ...]
     most_limited_joint: str
@@ -40,18 +43,35 @@ class Comparison:
 
     def format(self) -> str:
         head = (
-            f"{'method':<9} {'max v/vmax':>10} {'pos. viol.':>11} {'keypose err':>12} "
-            f"{'detail kept':>12} {'tempo err':>10}"
+            f"{'method':<9} {'max v/vmax':>10} {'pos. viol.':>11} {'keypose err med/max':>20} "
+            f"{'detail kept':>12} {'range kept':>11} {'plateau':>8} {'tempo err':>10}"
         )
         lines = [head, "-" * len(head)]
         for name, r in self.rows.items():
             lines.append(
-                f"{name:<9} {r['velocity_ratio']:>10.3f} {r['position_violation']:>9.4f} rad"
-                f" {r['keypose_error_deg']:>8.2f} deg {r['detail']:>11.1%}"
+                f"{name:<9} {r['velocity_ratio']:>10.3f} {r['position_violation']:>7.4f} rad"
+                f" {r['keypose_error_deg']:>7.2f} / {r['keypose_error_max_deg']:>6.2f} deg"
+                f" {r['detail']:>12.1%} {r['range_kept']:>11.1%} {r['plateau_s']:>6.2f} s"
                 f" {r['tempo_error_ms']:>7.1f} ms"
             )
         lines += self.notes
         return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The table as plain data (units in the keys), with each method's
+        per-keypose errors, for JSON."""
+        return {
+            "methods": {k: dict(v) for k, v in self.rows.items()},
+            "joints": list(self.joints),
+            "most_limited_joint": self.most_limited_joint,
+            "feasible": self.feasible,
+            "infeasible": self.infeasible,
+            "notes": list(self.notes),
+        }
+
+    def save(self, path: Any) -> None:
+        """Write :meth:`to_dict` as JSON, atomically."""
+        atomic_write_text(path, json.dumps(self.to_dict(), indent=2) + "\n")
 
 
 def _stop_times(traj: JointTrajectory, cols: list[int], around: np.ndarray, half: float):
@@ -79,10 +99,16 @@ def compare(
 ) -> Comparison:
     """Scale ``trajectory`` with :func:`retempo.scale` and each baseline, and
     measure: the largest velocity / limit and position violation (on the
-    samples), the median keypose posture error against the original [deg],
-    the detail kept (the share of the original's detail above a quarter beat
-    that the output reproduces), and the tempo error (mean distance between each target keypose
-    time and the slowest moment of the output near it [ms]).
+    samples), the median and worst keypose posture error against the
+    original [deg] (and each keypose's, in ``keypose_errors_deg``), the
+    detail kept (the share of the original's detail above a quarter beat
+    that the output reproduces), the range of motion kept (median over the
+    joints that move of the 5-95 % range against the time-scaled
+    original's, :func:`retempo.scaling.measures.range_kept`), the longest
+    velocity plateau (some joint within 1 % of v_max [s],
+    :func:`retempo.scaling.measures.plateau`), and the tempo error (mean
+    distance between each target keypose time and the slowest moment of the
+    output near it [ms]).
 
     ``policy`` (or its newer name ``on_infeasible``) is passed to
     :func:`retempo.scale` (same default). When retempo
@@ -121,9 +147,8 @@ def compare(
     def detail(x: np.ndarray) -> np.ndarray:
         return x - gaussian_filter1d(x, sigma, axis=0, mode="nearest")
 
-    reference = detail(
-        outputs["naive"].positions[:, [outputs["naive"].index(n) for n in plan.scaled]]
-    )
+    original = outputs["naive"].positions[:, [outputs["naive"].index(n) for n in plan.scaled]]
+    reference = detail(original)
 
     rows = {}
     for name in ("naive", "retempo", "clip", "pollard"):
@@ -132,20 +157,23 @@ def compare(
         q = t.positions[:, cols]
         v = np.diff(q, axis=0) / np.diff(t.times)[:, None]
         viol = float(max(0.0, np.max(q - lim.upper), np.max(lim.lower - q)))
-        if kp.size:
-            at = interp_rows(kp_times, t.times, q)
-            kp_err = float(np.degrees(np.median(np.abs(at - kp_src).max(axis=1))))
+        errs = keypose_errors(interp_rows(kp_times, t.times, q), kp_src) if kp.size else None
+        if errs is not None:
             stops = _stop_times(t, cols, kp_times, 0.25 * beat)
             tempo = float(np.nanmean(np.abs(stops - kp_times)) * 1e3)
         else:
-            kp_err, tempo = float("nan"), float("nan")
+            tempo = float("nan")
         # The original's detail (band above a quarter beat) that the output reproduces.
         kept = float(np.sum(detail(q) * reference) / np.sum(reference * reference))
         rows[name] = {
             "velocity_ratio": float(np.max(np.abs(v) / lim.velocity)),
             "position_violation": viol,
-            "keypose_error_deg": kp_err,
+            "keypose_error_deg": float(np.median(errs)) if errs is not None else float("nan"),
+            "keypose_error_max_deg": float(np.max(errs)) if errs is not None else float("nan"),
+            "keypose_errors_deg": [] if errs is None else [float(e) for e in errs],
             "detail": kept,
+            "range_kept": range_kept(q, original),
+            "plateau_s": plateau(q, 1.0 / float(np.median(np.diff(t.times))), lim.velocity),
             "tempo_error_ms": tempo,
         }
     fast = outputs["naive"]
