@@ -345,119 +345,137 @@ def simulate(
     settle = finite_scalar("settle", settle)
     if settle < 0:
         raise RetempoError(f"settle: must be >= 0 [s], got {settle}")
-    mujoco = import_mujoco()
-    model = robot.model()
-    setup = Scene(mujoco, model, robot, trajectory.joint_names)
-    data = mujoco.MjData(model)
+    run = _Playback(import_mujoco(), trajectory, robot, floating_base)
+    run.settle(settle)
+    run.start_stabilizer(stabilizer)
+    return run.play()
 
-    times = np.asarray(trajectory.times, dtype=np.float64)
-    t0 = float(times[0])
-    positions = np.asarray(trajectory.positions)
-    velocities = np.asarray(trajectory.velocities())
-    # Full references over robot.joint_names: trajectory columns, else the rest pose.
-    full_q = np.tile(np.asarray(robot.rest_pose, dtype=np.float64), (times.shape[0], 1))
-    full_q[:, setup.tracked_robot_idx] = positions[:, setup.tracked_traj_idx]
-    full_qd = np.zeros_like(full_q)
-    full_qd[:, setup.tracked_robot_idx] = velocities[:, setup.tracked_traj_idx]
 
-    # Initial state: first frame, upright base, feet on the floor.
-    data.qpos[:] = model.qpos0
-    data.qpos[setup.qadr] = full_q[0]
-    mujoco.mj_kinematics(model, data)
-    setup.find_feet(data)
-    place_on_floor(setup, data)
-    base_pose = (
-        data.qpos[setup.free_qadr : setup.free_qadr + 7].copy() if setup.free_qadr >= 0 else None
-    )
-    floor_z = setup.floor_height(data)
-    base_h0 = float(data.xpos[setup.root_body, 2]) - floor_z
-    if not floating_base and setup.free_qadr >= 0:
-        # Heavy base DOFs make the reaction of the limbs on the base negligible;
-        # its pose is also reset after every step.
-        model.dof_armature[setup.free_vadr : setup.free_vadr + 6] = 1e9
+class _Playback:
+    """One run of :func:`simulate`: the scene, the references over all of the
+    robot's joints, and what is recorded at every servo tick."""
 
-    servo = _Servo(setup, data)
-    dt = float(model.opt.timestep)
-    rate = float(robot.control_rate)
-    period = 1.0 / rate
+    def __init__(self, mujoco: Any, trajectory: JointTrajectory, robot: Robot, floating: bool):
+        self.mujoco, self.robot, self.floating = mujoco, robot, bool(floating)
+        model = self.model = robot.model()
+        setup = self.setup = Scene(mujoco, model, robot, trajectory.joint_names)
+        data = self.data = mujoco.MjData(model)
+        self.times = np.asarray(trajectory.times, dtype=np.float64)
+        self.t0 = float(self.times[0])
+        # Full references over robot.joint_names: trajectory columns, else the rest pose.
+        n = self.times.shape[0]
+        self.full_q = np.tile(np.asarray(robot.rest_pose, dtype=np.float64), (n, 1))
+        cols, rows = setup.tracked_robot_idx, setup.tracked_traj_idx
+        self.full_q[:, cols] = np.asarray(trajectory.positions)[:, rows]
+        self.full_qd = np.zeros_like(self.full_q)
+        self.full_qd[:, cols] = np.asarray(trajectory.velocities())[:, rows]
 
-    def steps_until(k: int) -> int:
+        # Initial state: first frame, upright base, feet on the floor.
+        data.qpos[:] = model.qpos0
+        data.qpos[setup.qadr] = self.full_q[0]
+        mujoco.mj_kinematics(model, data)
+        setup.find_feet(data)
+        place_on_floor(setup, data)
+        free = setup.free_qadr
+        self.base_pose = data.qpos[free : free + 7].copy() if free >= 0 else None
+        self.floor_z = setup.floor_height(data)
+        self.base_h0 = float(data.xpos[setup.root_body, 2]) - self.floor_z
+        if not self.floating and free >= 0:
+            # Heavy base DOFs make the reaction of the limbs on the base
+            # negligible; its pose is also reset after every step.
+            model.dof_armature[setup.free_vadr : setup.free_vadr + 6] = 1e9
+        self.servo = _Servo(setup, data)
+        self.dt = float(model.opt.timestep)
+        self.rate = float(robot.control_rate)
+        self.period = 1.0 / self.rate
+        self.stab: _Stabilizer | None = None
+        self.body_name = [
+            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in range(model.nbody)
+        ]
+        self.collisions: list[tuple[float, str, str]] = []
+
+    def steps_until(self, k: int) -> int:
         """Physics steps from the trajectory start to servo tick ``k``: ticks fall on
         the physics step nearest ``k / rate`` (e.g. 2 or 3 steps of 2 ms at 200 Hz)."""
-        return int(round(k * period / dt))
+        return int(round(k * self.period / self.dt))
 
-    def hold_base() -> None:
-        if not floating_base and setup.free_qadr >= 0:
-            data.qpos[setup.free_qadr : setup.free_qadr + 7] = base_pose
+    def step(self) -> None:
+        setup, data = self.setup, self.data
+        self.servo.apply_soft(data)
+        self.mujoco.mj_step(self.model, data)
+        if not self.floating and setup.free_qadr >= 0:
+            data.qpos[setup.free_qadr : setup.free_qadr + 7] = self.base_pose
             data.qvel[setup.free_vadr : setup.free_vadr + 6] = 0.0
 
-    def step() -> None:
-        servo.apply_soft(data)
-        mujoco.mj_step(model, data)
-        hold_base()
-
-    # Settle with the first pose held. A damper on the free base drains the sway
-    # that landing on the compliant contacts and servos excites.
-    servo.command(data, full_q[0], np.zeros_like(full_qd[0]))
-    base_dofs = np.arange(setup.free_vadr, setup.free_vadr + 6) if setup.free_vadr >= 0 else None
-    damping = None
-    if base_dofs is not None and floating_base:
-        damping = SETTLE_DAMPING * _inertia_diagonal(mujoco, model, data)[base_dofs]
-    for _ in range(round(settle / dt)):
+    def settle(self, seconds: float) -> None:
+        """Hold the first pose for ``seconds``. A damper on the free base drains
+        the sway that landing on the compliant contacts and servos excites."""
+        setup, data = self.setup, self.data
+        self.servo.command(data, self.full_q[0], np.zeros_like(self.full_qd[0]))
+        base = setup.free_vadr
+        dofs = np.arange(base, base + 6) if base >= 0 else None
+        damping = None
+        if dofs is not None and self.floating:
+            inertia = _inertia_diagonal(self.mujoco, self.model, data)
+            damping = SETTLE_DAMPING * inertia[dofs]
+        for _ in range(round(seconds / self.dt)):
+            if damping is not None:
+                data.qfrc_applied[dofs] = -damping * data.qvel[dofs]
+            self.step()
         if damping is not None:
-            data.qfrc_applied[base_dofs] = -damping * data.qvel[base_dofs]
-        step()
-    if damping is not None:
-        data.qfrc_applied[base_dofs] = 0.0
-    _check_finite(data, robot, "while settling on the first frame")
-    stab = _Stabilizer(setup, data) if floating_base and stabilizer else None
-    if stab is not None:
+            data.qfrc_applied[dofs] = 0.0
+        _check_finite(data, self.robot, "while settling on the first frame")
+
+    def start_stabilizer(self, wanted: bool) -> None:
+        if not (self.floating and wanted):
+            return
+        stab = _Stabilizer(self.setup, self.data)
         if not stab.active:
             log.info(
-                "simulate: robot %r: no ankle pitch/roll joints found; no stabiliser", robot.name
+                "simulate: robot %r: no ankle pitch/roll joints found; no stabiliser",
+                self.robot.name,
             )
-            stab = None
-        else:
-            stab.start(data)
-            stab.set_period(period)
+            return
+        stab.start(self.data)
+        stab.set_period(self.period)
+        self.stab = stab
 
-    duration = float(times[-1] - t0)
-    n_ticks = int(math.ceil(duration / period - 1e-9))
-    frame_ticks = np.clip(np.round((times - t0) / period).astype(np.intp), 0, n_ticks)
-    want = np.zeros(n_ticks + 1, dtype=bool)
-    want[frame_ticks] = True
+    def _record(self, n_ticks: int) -> None:
+        """The per-tick records and the ticks that fall on trajectory frames."""
+        self.n_ticks = n_ticks
+        ticks = np.round((self.times - self.t0) / self.period).astype(np.intp)
+        self.frame_ticks = np.clip(ticks, 0, n_ticks)
+        self.want = np.zeros(n_ticks + 1, dtype=bool)
+        self.want[self.frame_ticks] = True
+        self.errors = np.empty((n_ticks + 1, len(self.setup.tracked)))
+        self.tick_zmp = np.full((n_ticks + 1, 2), np.nan)
+        self.tick_margin = np.full(n_ticks + 1, -np.inf)
+        self.tick_com = np.empty((n_ticks + 1, 3))
+        self.tick_h = np.empty(n_ticks + 1)
+        self.tick_qpos = np.empty((n_ticks + 1, self.model.nq))
 
-    n_track = len(setup.tracked)
-    errors = np.empty((n_ticks + 1, n_track))
-    tick_zmp = np.full((n_ticks + 1, 2), np.nan)
-    tick_margin = np.full(n_ticks + 1, -np.inf)
-    tick_com = np.empty((n_ticks + 1, 3))
-    tick_h = np.empty(n_ticks + 1)
-    tick_qpos = np.empty((n_ticks + 1, model.nq))
-    collisions: list[tuple[float, str, str]] = []
-    fall_time: float | None = None
-    body_name = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in range(model.nbody)]
-    track_qadr = setup.qadr[setup.tracked_robot_idx]
-
-    def measure(k: int, t: float) -> bool:
+    def measure(self, k: int, t: float) -> bool:
         """Record tick ``k`` (trajectory time ``t``); return whether the robot is down."""
-        q_ref = interp_row(times, full_q, t)
-        errors[k] = data.qpos[track_qadr] - q_ref[setup.tracked_robot_idx]
-        tick_com[k] = data.subtree_com[setup.robot_root]
-        tick_h[k] = float(data.xpos[setup.root_body, 2]) - floor_z
-        tick_qpos[k] = data.qpos
-        if want[k]:
-            tick_zmp[k], tick_margin[k] = _zmp(mujoco, model, data, setup)
+        setup, data = self.setup, self.data
+        q_ref = interp_row(self.times, self.full_q, t)
+        track_qadr = setup.qadr[setup.tracked_robot_idx]
+        self.errors[k] = data.qpos[track_qadr] - q_ref[setup.tracked_robot_idx]
+        self.tick_com[k] = data.subtree_com[setup.robot_root]
+        self.tick_h[k] = float(data.xpos[setup.root_body, 2]) - self.floor_z
+        self.tick_qpos[k] = data.qpos
+        if self.want[k]:
+            self.tick_zmp[k], self.tick_margin[k] = _zmp(self.mujoco, self.model, data, setup)
         tilt = math.acos(max(-1.0, min(1.0, float(data.xmat[setup.root_body, 8]))))
         return bool(
-            floating_base
+            self.floating
             and setup.free_qadr >= 0
-            and (tick_h[k] < FALL_HEIGHT_FRACTION * base_h0 or tilt > FALL_TILT)
+            and (self.tick_h[k] < FALL_HEIGHT_FRACTION * self.base_h0 or tilt > FALL_TILT)
         )
 
-    def scan_contacts(t: float, seen: set[tuple[str, str]]) -> bool:
+    def scan_contacts(self, t: float, seen: set[tuple[str, str]]) -> bool:
         """Self-collisions into ``collisions``; return whether a non-foot body touches
         the floor."""
+        setup, data = self.setup, self.data
         n = data.ncon
         if n == 0:
             return False
@@ -470,60 +488,67 @@ def simulate(
         )
         selfc = setup.robot_geom[g1] & setup.robot_geom[g2]
         for i in np.flatnonzero(selfc):
-            b1 = body_name[model.geom_bodyid[g1[i]]]
-            b2 = body_name[model.geom_bodyid[g2[i]]]
+            b1 = self.body_name[self.model.geom_bodyid[g1[i]]]
+            b2 = self.body_name[self.model.geom_bodyid[g2[i]]]
             pair = (b1, b2) if b1 <= b2 else (b2, b1)
             if pair not in seen:
                 seen.add(pair)
-                collisions.append((t, pair[0], pair[1]))
+                self.collisions.append((t, pair[0], pair[1]))
         return down
 
-    down = measure(0, t0)
-    if down or scan_contacts(t0, set()):
-        fall_time = t0
-    collisions.clear()  # contacts from the settling phase are not the motion's
-    for k in range(n_ticks):
-        substeps = steps_until(k + 1) - steps_until(k)
-        t_next = t0 + steps_until(k + 1) * dt
-        q_cmd = interp_row(times, full_q, t_next)
-        if stab is not None:
-            q_cmd += stab.offsets(data, q_cmd.shape[0])
-        servo.command(data, q_cmd, interp_row(times, full_qd, t_next))
-        seen: set[tuple[str, str]] = set()
-        touched = False
-        for _ in range(substeps):
-            step()
-            touched |= scan_contacts(t_next, seen)
-        if (
-            not np.isfinite(data.qpos).all()
-            or data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
-        ):
-            _check_finite(data, robot, f"at t = {t_next:.3f} s")
-        down = measure(k + 1, t_next)
-        if fall_time is None and (down or touched):
-            fall_time = t_next
+    def play(self) -> SimulationResult:
+        """Servo the trajectory tick by tick and collect the result."""
+        times, t0, data = self.times, self.t0, self.data
+        n_ticks = int(math.ceil(float(times[-1] - t0) / self.period - 1e-9))
+        self._record(n_ticks)
+        fall_time: float | None = None
+        if self.measure(0, t0) or self.scan_contacts(t0, set()):
+            fall_time = t0
+        self.collisions.clear()  # contacts from the settling phase are not the motion's
+        for k in range(n_ticks):
+            substeps = self.steps_until(k + 1) - self.steps_until(k)
+            t_next = t0 + self.steps_until(k + 1) * self.dt
+            q_cmd = interp_row(times, self.full_q, t_next)
+            if self.stab is not None:
+                q_cmd += self.stab.offsets(data, q_cmd.shape[0])
+            self.servo.command(data, q_cmd, interp_row(times, self.full_qd, t_next))
+            seen: set[tuple[str, str]] = set()
+            touched = False
+            for _ in range(substeps):
+                self.step()
+                touched |= self.scan_contacts(t_next, seen)
+            if (
+                not np.isfinite(data.qpos).all()
+                or data.warning[self.mujoco.mjtWarning.mjWARN_BADQACC].number
+            ):
+                _check_finite(data, self.robot, f"at t = {t_next:.3f} s")
+            down = self.measure(k + 1, t_next)
+            if fall_time is None and (down or touched):
+                fall_time = t_next
+        return self.result(fall_time)
 
-    rmse = np.sqrt(np.mean(errors**2, axis=0))
-    joint_max = np.max(np.abs(errors), axis=0)
-    result = SimulationResult(
-        joint_names=setup.tracked,
-        tracking_rmse=_ro(rmse),
-        max_tracking_error=float(joint_max.max()),
-        joint_max_error=_ro(joint_max),
-        times=_ro(times.copy()),
-        zmp=_ro(tick_zmp[frame_ticks]),
-        support_margin=_ro(tick_margin[frame_ticks]),
-        com=_ro(tick_com[frame_ticks]),
-        base_height=_ro(tick_h[frame_ticks]),
-        qpos=_ro(tick_qpos[frame_ticks]),
-        fell=fall_time is not None,
-        fall_time=fall_time,
-        self_collisions=collisions,
-        control_rate=rate,
-        floating_base=bool(floating_base),
-        stabilizer=stab is not None,
-    )
-    return result
+    def result(self, fall_time: float | None) -> SimulationResult:
+        rmse = np.sqrt(np.mean(self.errors**2, axis=0))
+        joint_max = np.max(np.abs(self.errors), axis=0)
+        ft = self.frame_ticks
+        return SimulationResult(
+            joint_names=self.setup.tracked,
+            tracking_rmse=_ro(rmse),
+            max_tracking_error=float(joint_max.max()),
+            joint_max_error=_ro(joint_max),
+            times=_ro(self.times.copy()),
+            zmp=_ro(self.tick_zmp[ft]),
+            support_margin=_ro(self.tick_margin[ft]),
+            com=_ro(self.tick_com[ft]),
+            base_height=_ro(self.tick_h[ft]),
+            qpos=_ro(self.tick_qpos[ft]),
+            fell=fall_time is not None,
+            fall_time=fall_time,
+            self_collisions=self.collisions,
+            control_rate=self.rate,
+            floating_base=self.floating,
+            stabilizer=self.stab is not None,
+        )
 
 
 def _ro(a: FloatArray) -> FloatArray:
