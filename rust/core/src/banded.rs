@@ -9,9 +9,6 @@ pub struct Band {
     pub band: Vec<f64>,
 }
 
-use multiversion::multiversion;
-use multiversion::target::target_cfg_f;
-
 /// Half-bandwidth plus one.
 pub const W: usize = 4;
 
@@ -152,9 +149,15 @@ impl Cholesky {
 /// Forward and back substitution with the band factor `l` (n rows). Each
 /// row is updated four lanes at a time in registers: updating it in memory
 /// tap by tap chains every step through store-to-load forwarding.
-#[multiversion(targets("x86_64+avx2+fma"))]
 fn solve_band(l: &[f64], n: usize, b: &mut [f64], m: usize) {
-    let fma = target_cfg_f!(target_feature = "fma");
+    crate::simd::dispatch(
+        #[inline(always)]
+        |fma| solve_band_impl(fma, l, n, b, m),
+    )
+}
+
+#[inline(always)]
+fn solve_band_impl(fma: bool, l: &[f64], n: usize, b: &mut [f64], m: usize) {
     for i in 0..n {
         let inv = 1.0 / l[W * i];
         let (head, tail) = b.split_at_mut(i * m);

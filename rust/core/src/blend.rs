@@ -12,7 +12,6 @@
 
 use crate::error::{check_finite, check_len, invalid, Result};
 use crate::limits::Limits;
-use multiversion::multiversion;
 
 /// The quintic blending function of Eq. 17, `alpha(x) = -6x^5 + 15x^4 - 10x^3 + 1`,
 /// or its `nu`-th derivative. It is 1 before 0 and 0 after 1, so it is C2 on the
@@ -46,8 +45,23 @@ const ABSOLUTE: f64 = 1e-12;
 /// points. `a[m]` and `b[m]` are the pieces' `m`-th time derivatives at `t`,
 /// `(t.len(), joints)` row-major, for `m` below 2 (positions, velocities) or
 /// 3 (accelerations too, which are then checked when `limits` has them).
-#[multiversion(targets("x86_64+avx2+fma"))]
 pub fn blend_within(
+    t: &[f64],
+    t0: f64,
+    d: f64,
+    a: &[&[f64]],
+    b: &[&[f64]],
+    joints: usize,
+    limits: &Limits,
+) -> Result<bool> {
+    crate::simd::dispatch(
+        #[inline(always)]
+        |_| blend_within_impl(t, t0, d, a, b, joints, limits),
+    )
+}
+
+#[inline(always)]
+fn blend_within_impl(
     t: &[f64],
     t0: f64,
     d: f64,
@@ -161,8 +175,15 @@ pub fn blend_within(
 /// Whether `lo <= g - E` and `g + E <= hi` at every point and joint of `g`
 /// (`(n, joints)`, bounds per joint), with `E` the overshoot term of the
 /// module documentation. A NaN fails.
-#[multiversion(targets("x86_64+avx2+fma"))]
 fn within(g: &[f64], n: usize, joints: usize, lo: &[f64], hi: &[f64]) -> bool {
+    crate::simd::dispatch(
+        #[inline(always)]
+        |_| within_impl(g, n, joints, lo, hi),
+    )
+}
+
+#[inline(always)]
+fn within_impl(g: &[f64], n: usize, joints: usize, lo: &[f64], hi: &[f64]) -> bool {
     // c = |second difference| / 4 at the interior points (the ends take
     // their neighbour's); E = the largest c over a point and its neighbours.
     let mut c = vec![0.0; n * joints];

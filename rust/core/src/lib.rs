@@ -14,6 +14,7 @@ pub mod mocap;
 pub mod par;
 pub mod pool;
 pub mod scale;
+mod simd;
 pub mod spline;
 pub mod warp;
 

@@ -320,8 +320,15 @@ impl Level<'_> {
 }
 
 /// `x - f` into `x` (the layer), and `x` into `f` when `take` (the new sum).
-#[multiversion(targets("x86_64+avx2+fma"))]
 pub(super) fn layer_from_fit(x: &mut [f64], f: &mut [f64], take: bool) {
+    crate::simd::dispatch(
+        #[inline(always)]
+        |_| layer_from_fit_impl(x, f, take),
+    )
+}
+
+#[inline(always)]
+fn layer_from_fit_impl(x: &mut [f64], f: &mut [f64], take: bool) {
     if take {
         for (xv, fv) in x.iter_mut().zip(f.iter_mut()) {
             let fit = *xv;
@@ -335,8 +342,15 @@ pub(super) fn layer_from_fit(x: &mut [f64], f: &mut [f64], take: bool) {
     }
 }
 
-#[multiversion(targets("x86_64+avx2+fma"))]
 pub(super) fn add_into(a: &mut [f64], b: &[f64]) {
+    crate::simd::dispatch(
+        #[inline(always)]
+        |_| add_into_impl(a, b),
+    )
+}
+
+#[inline(always)]
+fn add_into_impl(a: &mut [f64], b: &[f64]) {
     for (x, &y) in a.iter_mut().zip(b) {
         *x += y;
     }

@@ -9,8 +9,6 @@ use crate::spline::{
     basis, domain_error, eval_par, madd, refine_into, refine_op, Chunk, Grid, Mode, Refined, CHUNK,
     DOMAIN_SLACK,
 };
-use multiversion::multiversion;
-use multiversion::target::target_cfg_f;
 
 mod envelope;
 mod hierarchy;

@@ -51,8 +51,21 @@ impl Locator {
 /// As in [`accumulate_rhs`], a chunk of samples is placed in one vectorised
 /// loop, and each run of samples in one knot interval sums its ten products
 /// in registers before they are added to the band.
-#[multiversion(targets("x86_64+avx2+fma"))]
 pub(super) fn normal_kernel(
+    at: Locator,
+    u: &[f64],
+    weights: Option<&[f64]>,
+    check_all: bool,
+    band: &mut [f64],
+) -> Option<usize> {
+    crate::simd::dispatch(
+        #[inline(always)]
+        |_| normal_kernel_impl(at, u, weights, check_all, band),
+    )
+}
+
+#[inline(always)]
+fn normal_kernel_impl(
     at: Locator,
     u: &[f64],
     weights: Option<&[f64]>,
@@ -122,7 +135,6 @@ pub(super) fn normal_matrix(
 /// Adds `B' W y` to `rhs` for columns `c0..c0 + cw` of `y` (row stride
 /// `stride`), with `rhs` of row width `width >= cw`. Parameters must have
 /// been checked by [`normal_kernel`].
-#[multiversion(targets("x86_64+avx2+fma"))]
 #[allow(clippy::too_many_arguments)]
 pub(super) fn accumulate_rhs(
     at: Locator,
@@ -135,7 +147,26 @@ pub(super) fn accumulate_rhs(
     width: usize,
     rhs: &mut [f64],
 ) {
-    let fma = target_cfg_f!(target_feature = "fma");
+    crate::simd::dispatch(
+        #[inline(always)]
+        |fma| accumulate_rhs_impl(fma, at, u, y, weights, stride, c0, cw, width, rhs),
+    )
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn accumulate_rhs_impl(
+    fma: bool,
+    at: Locator,
+    u: &[f64],
+    y: &[f64],
+    weights: Option<&[f64]>,
+    stride: usize,
+    c0: usize,
+    cw: usize,
+    width: usize,
+    rhs: &mut [f64],
+) {
     // Per chunk of samples their cells and weighted bases (one array per basis
     // function, so the loop vectorises over samples), then per run of samples
     // in one knot interval and block of channels the four rhs rows stay in
@@ -259,8 +290,15 @@ pub(super) fn residual_rhs(
 
 /// `S' fine`: the right-hand side of the coarse grid from that of the grid
 /// with half the spacing (`S` is the refinement matrix of [`refine_raw`]).
-#[multiversion(targets("x86_64+avx2+fma"))]
 pub(super) fn restrict_rhs(fine: &[f64], n_coarse_intervals: usize, ch: usize, out: &mut [f64]) {
+    crate::simd::dispatch(
+        #[inline(always)]
+        |_| restrict_rhs_impl(fine, n_coarse_intervals, ch, out),
+    )
+}
+
+#[inline(always)]
+fn restrict_rhs_impl(fine: &[f64], n_coarse_intervals: usize, ch: usize, out: &mut [f64]) {
     let nc = n_coarse_intervals + 3;
     let nf = 2 * n_coarse_intervals + 3;
     for (i, row) in out[..nc * ch].chunks_exact_mut(ch).enumerate() {

@@ -15,7 +15,6 @@ pub mod amc;
 pub mod asf;
 pub mod bvh;
 
-use multiversion::multiversion;
 use std::fmt;
 
 pub use amc::Amc;
@@ -370,8 +369,15 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 
 /// [`sin_cos`] of every `x` into `s` and `c`, in a loop that vectorises
 /// (the AVX build rounds in registers; baseline x86-64 calls libm to round).
-#[multiversion(targets("x86_64+avx2+fma"))]
 pub fn sin_cos_into(x: &[f64], s: &mut [f64], c: &mut [f64]) {
+    crate::simd::dispatch(
+        #[inline(always)]
+        |_| sin_cos_into_impl(x, s, c),
+    )
+}
+
+#[inline(always)]
+fn sin_cos_into_impl(x: &[f64], s: &mut [f64], c: &mut [f64]) {
     let mut rare = false;
     for ((&x, s), c) in x.iter().zip(s.iter_mut()).zip(c.iter_mut()) {
         (*s, *c) = reduced_sin_cos(x);

@@ -180,13 +180,6 @@ pub(super) fn spans(lanes: &[bool]) -> Vec<(usize, usize)> {
     out
 }
 
-/// Whether the CPU runs the AVX2 + FMA builds of the hot loops.
-#[cfg(target_arch = "x86_64")]
-#[inline]
-pub(super) fn fast_cpu() -> bool {
-    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-}
-
 /// One check point's rows for every joint (see [`narrow`]).
 pub(super) struct Rows<'a> {
     /// `S_k` and `S_(k+1)` at the point.

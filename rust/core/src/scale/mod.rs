@@ -96,26 +96,6 @@ use crate::spline::{basis, refine_raw, Grid};
 use crate::warp::TimeWarp;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-/// `self.fast(args)` (the AVX2 + FMA build) when the CPU has those features,
-/// else `self.plain(args)`.
-macro_rules! fast_or_plain {
-    ($self:ident . $fast:ident / $plain:ident ( $($arg:expr),* $(,)? )) => {{
-        #[cfg(target_arch = "x86_64")]
-        {
-            if fast_cpu() {
-                // SAFETY: the CPU has the features the fast build is compiled for.
-                unsafe { $self.$fast($($arg),*) }
-            } else {
-                $self.$plain($($arg),*)
-            }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            $self.$plain($($arg),*)
-        }
-    }};
-}
-
 mod verify;
 pub use verify::{Verification, FEASIBLE_TOL};
 mod baked;

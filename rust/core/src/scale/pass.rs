@@ -170,21 +170,10 @@ impl Engine<'_> {
         status: &mut [Status],
         stop: &AtomicBool,
     ) {
-        fast_or_plain!(self.pass0_fast / pass0_impl(s0, levels, status, stop))
-    }
-
-    /// [`Self::pass0`] compiled for AVX2 + FMA: the per-joint loops of the
-    /// inlined kernels vectorise 4-wide.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn pass0_fast(
-        &self,
-        s0: usize,
-        levels: &mut [f64],
-        status: &mut [Status],
-        stop: &AtomicBool,
-    ) {
-        self.pass0_impl(s0, levels, status, stop);
+        crate::simd::dispatch(
+            #[inline(always)]
+            |_| self.pass0_impl(s0, levels, status, stop),
+        )
     }
 
     /// [`Self::build`] of the joints `cols` of segment `s` with the
@@ -202,15 +191,10 @@ impl Engine<'_> {
         prepare: &mut WantFn,
         lanes: &mut Lanes,
     ) {
-        #[cfg(target_arch = "x86_64")]
-        if fast_cpu() {
-            // SAFETY: the CPU has the features `build_fast` is compiled for.
-            unsafe { self.build_fast(s, levels, cols, d, sc) };
-        } else {
-            self.build(s, Some(levels), cols, d, sc);
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        self.build(s, Some(levels), cols, d, sc);
+        crate::simd::dispatch(
+            #[inline(always)]
+            |_| self.build(s, Some(levels), cols, d, sc),
+        );
         prepare(self, d, lanes);
         if !lanes.want.iter().any(|&x| x) {
             return;
@@ -221,34 +205,10 @@ impl Engine<'_> {
             caps,
             found,
         } = lanes;
-        fast_or_plain!(self.search_fast / search_joints(d, caps, want, mask, found, sc))
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn build_fast(
-        &self,
-        s: usize,
-        levels: &[f64],
-        cols: &[usize],
-        d: &mut SegData,
-        sc: &mut Scratch,
-    ) {
-        self.build(s, Some(levels), cols, d, sc);
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn search_fast(
-        &self,
-        d: &SegData,
-        caps: &[f64],
-        want: &[bool],
-        mask: &[bool],
-        out: &mut [Option<f64>],
-        sc: &mut Scratch,
-    ) {
-        self.search_joints(d, caps, want, mask, out, sc);
+        crate::simd::dispatch(
+            #[inline(always)]
+            |_| self.search_joints(d, caps, want, mask, found, sc),
+        )
     }
 
     #[inline(always)]
@@ -343,20 +303,10 @@ impl Engine<'_> {
         sc: &mut Scratch,
         g: &mut Vec<f64>,
     ) {
-        fast_or_plain!(self.direct_fast / direct_impl(baked, p0, p1, sc, g))
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn direct_fast(
-        &self,
-        baked: &Baked,
-        p0: usize,
-        p1: usize,
-        sc: &mut Scratch,
-        g: &mut Vec<f64>,
-    ) {
-        self.direct_impl(baked, p0, p1, sc, g);
+        crate::simd::dispatch(
+            #[inline(always)]
+            |_| self.direct_impl(baked, p0, p1, sc, g),
+        )
     }
 
     #[inline(always)]
@@ -400,22 +350,10 @@ impl Engine<'_> {
         skip: impl Fn(usize, usize) -> bool,
         found: impl FnMut(usize, usize, usize, f64, f64, f64),
     ) {
-        fast_or_plain!(self.violations_fast / violations_impl(g, p0, p1, bounds, skip, found))
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    pub(super) unsafe fn violations_fast(
-        &self,
-        g: &[f64],
-        p0: usize,
-        p1: usize,
-        bounds: &LaneBounds,
-        skip: impl Fn(usize, usize) -> bool,
-        found: impl FnMut(usize, usize, usize, f64, f64, f64),
-    ) {
-        self.violations_impl(g, p0, p1, bounds, skip, found);
+        crate::simd::dispatch(
+            #[inline(always)]
+            |_| self.violations_impl(g, p0, p1, bounds, skip, found),
+        )
     }
 
     #[inline(always)]

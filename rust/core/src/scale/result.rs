@@ -286,22 +286,10 @@ impl Scaled {
         orders: usize,
         f: impl FnMut(usize, &[f64]),
     ) -> Result<()> {
-        fast_or_plain!(self.each_fast / each_impl(tau, first, orders, f))
-    }
-
-    /// [`Self::each`] compiled for AVX2 + FMA: the per-joint loops of the
-    /// inlined evaluation vectorise 4-wide (no contraction, so the results
-    /// are those of the plain build).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn each_fast(
-        &self,
-        tau: &[f64],
-        first: usize,
-        orders: usize,
-        f: impl FnMut(usize, &[f64]),
-    ) -> Result<()> {
-        self.each_impl(tau, first, orders, f)
+        crate::simd::dispatch(
+            #[inline(always)]
+            |_| self.each_impl(tau, first, orders, f),
+        )
     }
 
     #[inline(always)]

@@ -171,7 +171,6 @@ pub(crate) enum Mode<'a> {
 /// parameters, several per interval) form a run: their bases are computed
 /// first, then each block of channels keeps its four coefficient rows in
 /// registers across the whole run.
-#[multiversion(targets("x86_64+avx2+fma"))]
 pub(super) fn eval_kernel(
     plan: EvalPlan,
     c: &[f64],
@@ -180,7 +179,22 @@ pub(super) fn eval_kernel(
     mode: Mode,
     out: &mut [f64],
 ) -> Option<usize> {
-    let fma = target_cfg_f!(target_feature = "fma");
+    crate::simd::dispatch(
+        #[inline(always)]
+        |fma| eval_kernel_impl(fma, plan, c, ch, u, mode, out),
+    )
+}
+
+#[inline(always)]
+fn eval_kernel_impl(
+    fma: bool,
+    plan: EvalPlan,
+    c: &[f64],
+    ch: usize,
+    u: &[f64],
+    mode: Mode,
+    out: &mut [f64],
+) -> Option<usize> {
     let nf = plan.n as f64;
     let range = (-plan.slack, nf + plan.slack);
     let mut chunk = Chunk::new();

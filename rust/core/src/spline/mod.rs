@@ -6,8 +6,6 @@
 //! open knot interval `(j - 3, j + 1)` (in units of `spacing` from `origin`).
 
 use crate::error::{check_finite, check_len, invalid, CoreError, Result};
-use multiversion::multiversion;
-use multiversion::target::target_cfg_f;
 
 mod eval;
 mod refine;

@@ -108,8 +108,21 @@ pub(crate) enum Refined<'a> {
 /// The refined curve of [`refine`] combined into `out` of `(2n + 3, channels)`
 /// as `op` says: a layer of a hierarchy is the difference of two levels' fits,
 /// taken in one pass. Returns whether every value written is finite.
-#[multiversion(targets("x86_64+avx2+fma"))]
 pub(crate) fn refine_op(
+    grid: &Grid,
+    coefficients: &[f64],
+    channels: usize,
+    op: Refined,
+    out: &mut [f64],
+) -> bool {
+    crate::simd::dispatch(
+        #[inline(always)]
+        |_| refine_op_impl(grid, coefficients, channels, op, out),
+    )
+}
+
+#[inline(always)]
+fn refine_op_impl(
     grid: &Grid,
     coefficients: &[f64],
     channels: usize,
