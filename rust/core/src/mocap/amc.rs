@@ -167,22 +167,7 @@ fn parse_part(
     inherited: Option<Flags>,
     reserve: usize,
 ) -> MocapResult<Amc> {
-    let mut slots: Vec<Slot> = Vec::with_capacity(skeleton.bones.len() + 1);
-    slots.push(Slot {
-        name: "root",
-        column: 0,
-        n: skeleton.root_order.len(),
-    });
-    let mut column = skeleton.root_order.len();
-    for b in &skeleton.bones {
-        slots.push(Slot {
-            name: &b.name,
-            column,
-            n: b.dofs.len(),
-        });
-        column += b.dofs.len();
-    }
-    let n_channels = column;
+    let (slots, n_channels) = slots_of(skeleton);
     let lookup: HashMap<&str, usize> = slots.iter().enumerate().map(|(k, s)| (s.name, k)).collect();
 
     let mut out = Amc {
@@ -201,33 +186,13 @@ fn parse_part(
         fully_specified: false,
         samples_per_second: None,
     };
-    let mut seen = vec![false; slots.len()];
-    // next_after[slots.len()] is the first bone of a frame.
-    let mut next_after = vec![usize::MAX; slots.len() + 1];
-    let mut prev = slots.len();
-    let mut frame_line = 0usize;
-    let mut frame_number = 0i64;
+    let mut fr = Frames::new(&slots);
     let mut last_line = line0;
     if let Some((fs, deg, sps)) = inherited {
         out.fully_specified = fs;
         out.degrees = deg;
         out.samples_per_second = sps;
     }
-
-    let check_complete = |seen: &[bool], frame_number: i64, frame_line: usize| {
-        for (k, s) in slots.iter().enumerate() {
-            if s.n > 0 && !seen[k] {
-                return err(
-                    frame_line,
-                    format!(
-                        "frame {frame_number} has no values for bone '{}' (truncated file?)",
-                        s.name
-                    ),
-                );
-            }
-        }
-        Ok(())
-    };
 
     // One pass over the bytes: the value lines, nearly all of the file, are
     // scanned and converted in place without splitting them first.
@@ -258,7 +223,7 @@ fn parse_part(
         }
         if first == b':' {
             let le = line_end(b, i);
-            let mut tok = text.get(i..le).unwrap_or("").split_ascii_whitespace();
+            let tok = text.get(i..le).unwrap_or("").split_ascii_whitespace();
             i = le + 1;
             if out.n_frames > 0 || inherited.is_some() {
                 return err(
@@ -266,26 +231,7 @@ fn parse_part(
                     format!("header line '{}' after the first frame", show(head)),
                 );
             }
-            // ": KEYWORD" (a space after the colon) names the keyword too,
-            // as `header_flags` reads it.
-            let kw = if head.len() > 1 {
-                &head[1..]
-            } else {
-                tok.next().unwrap_or("")
-            };
-            match kw.to_ascii_uppercase().as_str() {
-                "FULLY-SPECIFIED" => out.fully_specified = true,
-                "DEGREES" => out.degrees = Some(true),
-                "RADIANS" => out.degrees = Some(false),
-                "SAMPLES-PER-SECOND" => {
-                    let v = tok.next().and_then(|t| t.parse::<f64>().ok());
-                    match v {
-                        Some(v) if v.is_finite() && v > 0.0 => out.samples_per_second = Some(v),
-                        _ => return err(line, ":SAMPLES-PER-SECOND needs a number > 0"),
-                    }
-                }
-                _ => {}
-            }
+            header_keyword(head, tok, line, &mut out)?;
             continue;
         }
         if let Ok(n) = head.parse::<i64>() {
@@ -302,27 +248,7 @@ fn parse_part(
                     format!("unexpected '{}' after frame number {n}", show(extra)),
                 );
             }
-            if out.n_frames == 0 {
-                out.first_frame = n;
-            } else {
-                if out.fully_specified {
-                    check_complete(&seen, frame_number, frame_line)?;
-                }
-                if Some(n) != frame_number.checked_add(1) {
-                    return err(
-                        line,
-                        format!(
-                            "frame {n} follows frame {frame_number} (frames must be consecutive)"
-                        ),
-                    );
-                }
-            }
-            frame_number = n;
-            frame_line = line;
-            out.n_frames += 1;
-            out.values.resize(out.n_frames * n_channels, 0.0);
-            seen.fill(false);
-            prev = slots.len();
+            fr.start(n, line, &mut out)?;
             continue;
         }
         if out.n_frames == 0 {
@@ -331,10 +257,107 @@ fn parse_part(
                 format!("'{}' before the first frame number", show(head)),
             );
         }
+        let k = fr.bone(head, line, &lookup)?;
+        let slot = &slots[k];
+        let base = (out.n_frames - 1) * n_channels + slot.column;
+        read_values(
+            text,
+            &mut i,
+            &mut out.values[base..base + slot.n],
+            head,
+            line,
+        )?;
+        i += 1; // the newline
+    }
+    if out.n_frames == 0 {
+        return err(last_line.max(1), "no frames");
+    }
+    if out.fully_specified {
+        fr.check_complete()?;
+    }
+    Ok(out)
+}
+
+/// Where [`parse_part`] is among the frames: the current frame's number and
+/// line, the bones it has had, and the order bones came in last time.
+struct Frames<'a, 's> {
+    slots: &'a [Slot<'s>],
+    seen: Vec<bool>,
+    /// The bone that followed each bone last time (`[slots.len()]`: the
+    /// first of a frame).
+    next_after: Vec<usize>,
+    prev: usize,
+    number: i64,
+    line: usize,
+}
+
+impl<'a, 's> Frames<'a, 's> {
+    fn new(slots: &'a [Slot<'s>]) -> Self {
+        Self {
+            slots,
+            seen: vec![false; slots.len()],
+            next_after: vec![usize::MAX; slots.len() + 1],
+            prev: slots.len(),
+            number: 0,
+            line: 0,
+        }
+    }
+
+    /// Every bone with values has had them in the current frame.
+    fn check_complete(&self) -> MocapResult<()> {
+        for (k, s) in self.slots.iter().enumerate() {
+            if s.n > 0 && !self.seen[k] {
+                return err(
+                    self.line,
+                    format!(
+                        "frame {} has no values for bone '{}' (truncated file?)",
+                        self.number, s.name
+                    ),
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// Frame number `n` on `line` starts a frame (a row of `out`).
+    fn start(&mut self, n: i64, line: usize, out: &mut Amc) -> MocapResult<()> {
+        if out.n_frames == 0 {
+            out.first_frame = n;
+        } else {
+            if out.fully_specified {
+                self.check_complete()?;
+            }
+            if Some(n) != self.number.checked_add(1) {
+                return err(
+                    line,
+                    format!(
+                        "frame {n} follows frame {} (frames must be consecutive)",
+                        self.number
+                    ),
+                );
+            }
+        }
+        self.number = n;
+        self.line = line;
+        out.n_frames += 1;
+        out.values.resize(out.n_frames * out.n_channels, 0.0);
+        self.seen.fill(false);
+        self.prev = self.slots.len();
+        Ok(())
+    }
+
+    /// The slot of bone `head` on `line`, once per frame.
+    #[inline]
+    fn bone(
+        &mut self,
+        head: &str,
+        line: usize,
+        lookup: &HashMap<&str, usize>,
+    ) -> MocapResult<usize> {
         // Files list bones in the same order every frame: try the bone that
         // followed the previous one last time before hashing.
-        let guess = next_after[prev];
-        let k = if slots.get(guess).is_some_and(|g| g.name == head) {
+        let guess = self.next_after[self.prev];
+        let k = if self.slots.get(guess).is_some_and(|g| g.name == head) {
             guess
         } else {
             match lookup.get(head) {
@@ -347,53 +370,104 @@ fn parse_part(
                 }
             }
         };
-        next_after[prev] = k;
-        prev = k;
-        if std::mem::replace(&mut seen[k], true) {
+        self.next_after[self.prev] = k;
+        self.prev = k;
+        if std::mem::replace(&mut self.seen[k], true) {
             return err(
                 line,
-                format!("bone '{head}' appears twice in frame {frame_number}"),
+                format!("bone '{head}' appears twice in frame {}", self.number),
             );
         }
-        let slot = &slots[k];
-        let base = (out.n_frames - 1) * n_channels + slot.column;
-        let row = &mut out.values[base..base + slot.n];
-        let mut got = 0usize;
-        loop {
-            skip_blanks(b, &mut i);
-            if i >= len || b[i] == b'\n' {
-                break;
-            }
-            if got == slot.n {
-                got += 1;
-                break;
-            }
-            let ts = i;
-            match scan_f64(text, &mut i) {
-                Some(v) if v.is_finite() => row[got] = v,
-                _ => {
-                    let t = text.get(ts..i).unwrap_or("?");
-                    return err(line, format!("bad number '{}' for bone '{head}'", show(t)));
-                }
-            }
+        Ok(k)
+    }
+}
+
+/// The value columns of the root and of each bone in skeleton order, and
+/// their total.
+fn slots_of(skeleton: &Skeleton) -> (Vec<Slot<'_>>, usize) {
+    let mut slots: Vec<Slot> = Vec::with_capacity(skeleton.bones.len() + 1);
+    slots.push(Slot {
+        name: "root",
+        column: 0,
+        n: skeleton.root_order.len(),
+    });
+    let mut column = skeleton.root_order.len();
+    for b in &skeleton.bones {
+        slots.push(Slot {
+            name: &b.name,
+            column,
+            n: b.dofs.len(),
+        });
+        column += b.dofs.len();
+    }
+    (slots, column)
+}
+
+/// A header line `head` (":KEYWORD", or ":" followed by the keyword in
+/// `tok`, as `header_flags` reads it) into `out`'s flags.
+fn header_keyword<'a>(
+    head: &'a str,
+    mut tok: impl Iterator<Item = &'a str>,
+    line: usize,
+    out: &mut Amc,
+) -> MocapResult<()> {
+    let kw = if head.len() > 1 {
+        &head[1..]
+    } else {
+        tok.next().unwrap_or("")
+    };
+    match kw.to_ascii_uppercase().as_str() {
+        "FULLY-SPECIFIED" => out.fully_specified = true,
+        "DEGREES" => out.degrees = Some(true),
+        "RADIANS" => out.degrees = Some(false),
+        "SAMPLES-PER-SECOND" => match tok.next().and_then(|t| t.parse::<f64>().ok()) {
+            Some(v) if v.is_finite() && v > 0.0 => out.samples_per_second = Some(v),
+            _ => return err(line, ":SAMPLES-PER-SECOND needs a number > 0"),
+        },
+        _ => {}
+    }
+    Ok(())
+}
+
+/// The values of bone `head` from `text[*i..]` up to the end of the line
+/// into `row`, exactly as many as it has.
+#[inline]
+fn read_values(
+    text: &str,
+    i: &mut usize,
+    row: &mut [f64],
+    head: &str,
+    line: usize,
+) -> MocapResult<()> {
+    let (b, len, n) = (text.as_bytes(), text.len(), row.len());
+    let mut got = 0usize;
+    loop {
+        skip_blanks(b, i);
+        if *i >= len || b[*i] == b'\n' {
+            break;
+        }
+        if got == n {
             got += 1;
+            break;
         }
-        if got != slot.n {
-            let extra = if got > slot.n { " or more" } else { "" };
-            return err(
-                line,
-                format!("bone '{head}' needs {} values, got {got}{extra}", slot.n),
-            );
+        let ts = *i;
+        match scan_f64(text, i) {
+            Some(v) if v.is_finite() => row[got] = v,
+            _ => {
+                let t = text.get(ts..*i).unwrap_or("?");
+                return err(line, format!("bad number '{}' for bone '{head}'", show(t)));
+            }
         }
-        i += 1; // the newline
+        got += 1;
     }
-    if out.n_frames == 0 {
-        return err(last_line.max(1), "no frames");
+    if got != n {
+        let extra = if got > n { " or more" } else { "" };
+        return err(
+            line,
+            format!("bone '{head}' needs {n} values, got {got}{extra}"),
+        );
     }
-    if out.fully_specified {
-        check_complete(&seen, frame_number, frame_line)?;
-    }
-    Ok(out)
+    Ok(())
 }
 
 /// Local rotation of every joint (root, then the bones in skeleton order) at

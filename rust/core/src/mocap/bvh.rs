@@ -137,6 +137,15 @@ pub fn parse(text: &str) -> MocapResult<Bvh> {
         n_channels: 0,
         values: Vec::new(),
     };
+    hierarchy(&mut tk, &mut b)?;
+    let (n_frames, ft) = motion_header(&mut tk, &b)?;
+    b.frame_time = ft;
+    frames(&mut tk, &mut b, n_frames, text.len())?;
+    Ok(b)
+}
+
+/// The HIERARCHY section: joints, offsets, channels and end sites into `b`.
+fn hierarchy(tk: &mut Tokens, b: &mut Bvh) -> MocapResult<()> {
     tk.keyword("HIERARCHY")?;
     tk.keyword("ROOT")?;
     let mut has_offset: Vec<bool> = Vec::new();
@@ -152,7 +161,7 @@ pub fn parse(text: &str) -> MocapResult<Bvh> {
         b.channels.push(Vec::new());
         Ok(b.names.len() - 1)
     };
-    let root = open_joint(&mut b, &mut tk, -1)?;
+    let root = open_joint(b, tk, -1)?;
     has_offset.push(false);
     let mut stack = vec![Open::Joint(root)];
     while let Some(top) = stack.last() {
@@ -164,27 +173,12 @@ pub fn parse(text: &str) -> MocapResult<Bvh> {
                     has_offset[j] = true;
                 }
                 "CHANNELS" => {
-                    let n = tk.expect("the channel count")?;
-                    let n = match n.parse::<usize>() {
-                        Ok(n) if n <= 6 => n,
-                        _ => return err(tk.line, format!("bad channel count '{}'", show(n))),
-                    };
-                    let mut chans = Vec::with_capacity(n);
-                    for _ in 0..n {
-                        let c = tk.expect("a channel name")?;
-                        match Channel::parse(c) {
-                            Some(c) if chans.contains(&c) => {
-                                return err(tk.line, format!("channel {} listed twice", c.as_str()))
-                            }
-                            Some(c) => chans.push(c),
-                            None => return err(tk.line, format!("unknown channel '{}'", show(c))),
-                        }
-                    }
-                    b.n_channels += n;
+                    let chans = channels(tk)?;
+                    b.n_channels += chans.len();
                     b.channels[j] = chans;
                 }
                 "JOINT" => {
-                    let k = open_joint(&mut b, &mut tk, j as isize)?;
+                    let k = open_joint(b, tk, j as isize)?;
                     has_offset.push(false);
                     stack.push(Open::Joint(k));
                 }
@@ -218,6 +212,32 @@ pub fn parse(text: &str) -> MocapResult<Bvh> {
             },
         }
     }
+    Ok(())
+}
+
+/// A CHANNELS line after its keyword: the count and the channel names.
+fn channels(tk: &mut Tokens) -> MocapResult<Vec<Channel>> {
+    let n = tk.expect("the channel count")?;
+    let n = match n.parse::<usize>() {
+        Ok(n) if n <= 6 => n,
+        _ => return err(tk.line, format!("bad channel count '{}'", show(n))),
+    };
+    let mut chans = Vec::with_capacity(n);
+    for _ in 0..n {
+        let c = tk.expect("a channel name")?;
+        match Channel::parse(c) {
+            Some(c) if chans.contains(&c) => {
+                return err(tk.line, format!("channel {} listed twice", c.as_str()))
+            }
+            Some(c) => chans.push(c),
+            None => return err(tk.line, format!("unknown channel '{}'", show(c))),
+        }
+    }
+    Ok(chans)
+}
+
+/// The MOTION header: `(frame count, frame time [s])`.
+fn motion_header(tk: &mut Tokens, b: &Bvh) -> MocapResult<(usize, f64)> {
     let t = tk.expect("'MOTION'")?;
     if t.eq_ignore_ascii_case("ROOT") {
         return err(tk.line, "only one ROOT is supported");
@@ -250,11 +270,16 @@ pub fn parse(text: &str) -> MocapResult<Bvh> {
             format!("unexpected '{}' after Frame Time", show(extra)),
         );
     }
-    b.frame_time = ft;
+    Ok((n_frames, ft))
+}
+
+/// The frame lines, `n_frames` of them, into `b.values`; `size` is the
+/// text's length (which bounds the capacity, whatever `Frames:` claims).
+fn frames(tk: &mut Tokens, b: &mut Bvh, n_frames: usize, size: usize) -> MocapResult<()> {
     let nc = b.n_channels;
     // Capacity is bounded by the text size, whatever `Frames:` claims.
     b.values
-        .reserve(n_frames.saturating_mul(nc).min(text.len() / 2 + 1));
+        .reserve(n_frames.saturating_mul(nc).min(size / 2 + 1));
     let mut last = tk.line;
     for (i, l) in tk.lines.by_ref() {
         let line = i + 1;
@@ -303,7 +328,7 @@ pub fn parse(text: &str) -> MocapResult<Bvh> {
             ),
         );
     }
-    Ok(b)
+    Ok(())
 }
 
 impl Channel {
