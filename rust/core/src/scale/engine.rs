@@ -36,6 +36,15 @@ impl Scratch {
     }
 }
 
+/// A check point: beat `u`, the warp's rates there, and its row in `SegData::v`.
+#[derive(Clone, Copy)]
+struct Point {
+    u: f64,
+    u1: f64,
+    u2: f64,
+    row0: usize,
+}
+
 impl Engine<'_> {
     #[inline(always)]
     pub(super) fn range(&self, s: usize) -> (usize, usize) {
@@ -60,14 +69,58 @@ impl Engine<'_> {
         sc: &mut Scratch,
     ) {
         let m = self.model;
+        let all = cols.len() == m.joints;
+        let (p0, p1) = self.range(s);
+        let kept = self.layout(s, levels, cols, d);
+        let row = (m.n_layers() + 1) * self.orders * cols.len();
+        let mut seg = s;
+        for (q, p) in (p0..p1).enumerate() {
+            let u = self.pts.u[p];
+            let (u1, u2) = (self.pts.d1[p], self.pts.d2[p]);
+            // Own weight factor beta (and its u-derivatives) and the other segment.
+            let mix = m.mix_in(m.segment_near(u, &mut seg), u);
+            let (side, beta, other) = match mix {
+                Mix::Const(t) if t == s => (0, [1.0, 0.0, 0.0], None),
+                Mix::Const(t) => (3, [0.0, 0.0, 0.0], Some(t)),
+                Mix::Blend { left, alpha } if left + 1 == s => {
+                    (1, [1.0 - alpha[0], -alpha[1], -alpha[2]], Some(left))
+                }
+                Mix::Blend { left, alpha } if left == s => (2, alpha, Some(s + 1)),
+                // A point of a farther zone (only with blends longer than a
+                // segment, which `scale` refuses): the neighbour's weights.
+                Mix::Blend { left, .. } => (3, [0.0, 0.0, 0.0], Some(left)),
+            };
+            d.side.push(side);
+            if q < kept {
+                continue;
+            }
+            let row0 = d.slot(q) * row;
+            match (levels, other) {
+                (Some(lv), Some(t)) => {
+                    let at = Point { u, u1, u2, row0 };
+                    self.blended(at, &beta, &lv[t * m.joints..], cols, d, sc)
+                }
+                _ => {
+                    self.cumulative(u, u1, u2, cols, all, d.has_pos, &mut d.v[row0..row0 + row]);
+                }
+            }
+        }
+    }
+
+    /// Sets `d` up for segment `s` (its check points, position checks,
+    /// lanes and bounds) and returns how many of its first points keep the
+    /// values `d` already holds: without neighbours' levels the values at a
+    /// point do not depend on the segment, so pass 0 reuses the overlap of
+    /// consecutive ranges.
+    #[inline(always)]
+    fn layout(&self, s: usize, levels: Option<&[f64]>, cols: &[usize], d: &mut SegData) -> usize {
+        let m = self.model;
         let (jn, l_n, orders) = (cols.len(), m.n_layers(), self.orders);
         let all = jn == m.joints;
         let (p0, p1) = self.range(s);
         let n = p1 - p0;
         let stride = orders * jn;
         let row = (l_n + 1) * stride;
-        // Without neighbours' levels the values at a point do not depend on
-        // the segment: pass 0 reuses the overlap of consecutive ranges.
         let plain = levels.is_none() && all;
         let pos_clear = if n > 0 {
             let (ulo, uhi) = (self.pts.u[p0], self.pts.u[p1 - 1]);
@@ -116,89 +169,81 @@ impl Engine<'_> {
         // Every value is written below, so stale contents need no zeroing.
         d.v.resize(d.slots * row, 0.0);
         d.side.clear();
-        let mut seg = s;
-        for (q, p) in (p0..p1).enumerate() {
-            let u = self.pts.u[p];
-            let (u1, u2) = (self.pts.d1[p], self.pts.d2[p]);
-            // Own weight factor beta (and its u-derivatives) and the other segment.
-            let mix = m.mix_in(m.segment_near(u, &mut seg), u);
-            let (side, beta, other) = match mix {
-                Mix::Const(t) if t == s => (0, [1.0, 0.0, 0.0], None),
-                Mix::Const(t) => (3, [0.0, 0.0, 0.0], Some(t)),
-                Mix::Blend { left, alpha } if left + 1 == s => {
-                    (1, [1.0 - alpha[0], -alpha[1], -alpha[2]], Some(left))
-                }
-                Mix::Blend { left, alpha } if left == s => (2, alpha, Some(s + 1)),
-                // A point of a farther zone (only with blends longer than a
-                // segment, which `scale` refuses): the neighbour's weights.
-                Mix::Blend { left, .. } => (3, [0.0, 0.0, 0.0], Some(left)),
-            };
-            d.side.push(side);
-            if q < kept {
-                continue;
-            }
-            let row0 = d.slot(q) * row;
-            let (lv, t) = match (levels, other) {
-                (Some(lv), Some(t)) => (lv, t),
-                _ => {
-                    self.cumulative(u, u1, u2, cols, all, d.has_pos, &mut d.v[row0..row0 + row]);
-                    continue;
-                }
-            };
-            if all {
-                m.eval_curves(u, orders, &mut sc.vals);
+        kept
+    }
+
+    /// The values at one check point where the segment blends with a
+    /// neighbour whose levels per joint are `lv`: each layer weighted by
+    /// the neighbour's weight times `1 - beta` plus `beta` (`beta` and its
+    /// u-derivatives are this segment's weight factor).
+    #[inline(always)]
+    fn blended(
+        &self,
+        at: Point,
+        beta: &[f64; 3],
+        lv: &[f64],
+        cols: &[usize],
+        d: &mut SegData,
+        sc: &mut Scratch,
+    ) {
+        let m = self.model;
+        let (jn, l_n, orders) = (cols.len(), m.n_layers(), self.orders);
+        let all = jn == m.joints;
+        let stride = orders * jn;
+        let Point { u, u1, u2, row0 } = at;
+        if all {
+            m.eval_curves(u, orders, &mut sc.vals);
+        } else {
+            m.eval_cols(u, orders, cols, &mut sc.vals);
+        }
+        let acc = &mut sc.acc[..stride];
+        let vals = &sc.vals;
+        let chain = Chain {
+            row0,
+            stride,
+            jn,
+            orders,
+            u1,
+            u2,
+        };
+        // Neighbours' levels blended in.
+        let gamma = [1.0 - beta[0], -beta[1], -beta[2]];
+        let r = &vals[..stride];
+        // d_k^(n) for joint j.
+        let dk = |k: usize, nn: usize, j: usize| {
+            let x = vals[(k + 1) * stride + nn * jn + j];
+            if k == 0 {
+                x - r[nn * jn + j]
             } else {
-                m.eval_cols(u, orders, cols, &mut sc.vals);
+                x
             }
-            let acc = &mut sc.acc[..stride];
-            let vals = &sc.vals;
-            let chain = Chain {
-                row0,
-                stride,
-                jn,
-                orders,
-                u1,
-                u2,
-            };
-            // Neighbours' levels blended in.
-            let gamma = [1.0 - beta[0], -beta[1], -beta[2]];
-            let r = &vals[..stride];
-            // d_k^(n) for joint j.
-            let dk = |k: usize, nn: usize, j: usize| {
-                let x = vals[(k + 1) * stride + nn * jn + j];
-                if k == 0 {
-                    x - r[nn * jn + j]
-                } else {
-                    x
+        };
+        // Leibniz: (c * d)^(n) for a weight factor c(u).
+        let mixed = |c: &[f64; 3], k: usize, nn: usize, j: usize| match nn {
+            0 => c[0] * dk(k, 0, j),
+            1 => c[0] * dk(k, 1, j) + c[1] * dk(k, 0, j),
+            _ => c[0] * dk(k, 2, j) + 2.0 * c[1] * dk(k, 1, j) + c[2] * dk(k, 0, j),
+        };
+        for j in 0..jn {
+            for nn in 0..orders {
+                let mut x = r[nn * jn + j];
+                for k in 0..l_n {
+                    let wo = weight(lv[cols[j]], k);
+                    if wo != 0.0 {
+                        x += wo * mixed(&gamma, k, nn, j);
+                    }
                 }
-            };
-            // Leibniz: (c * d)^(n) for a weight factor c(u).
-            let mixed = |c: &[f64; 3], k: usize, nn: usize, j: usize| match nn {
-                0 => c[0] * dk(k, 0, j),
-                1 => c[0] * dk(k, 1, j) + c[1] * dk(k, 0, j),
-                _ => c[0] * dk(k, 2, j) + 2.0 * c[1] * dk(k, 1, j) + c[2] * dk(k, 0, j),
-            };
+                acc[nn * jn + j] = x;
+            }
+        }
+        chain.write(&mut d.v, acc, 0);
+        for k in 0..l_n {
             for j in 0..jn {
                 for nn in 0..orders {
-                    let mut x = r[nn * jn + j];
-                    for k in 0..l_n {
-                        let wo = weight(lv[t * m.joints + cols[j]], k);
-                        if wo != 0.0 {
-                            x += wo * mixed(&gamma, k, nn, j);
-                        }
-                    }
-                    acc[nn * jn + j] = x;
+                    acc[nn * jn + j] += mixed(&beta, k, nn, j);
                 }
             }
-            chain.write(&mut d.v, acc, 0);
-            for k in 0..l_n {
-                for j in 0..jn {
-                    for nn in 0..orders {
-                        acc[nn * jn + j] += mixed(&beta, k, nn, j);
-                    }
-                }
-                chain.write(&mut d.v, acc, k + 1);
-            }
+            chain.write(&mut d.v, acc, k + 1);
         }
     }
 

@@ -55,6 +55,63 @@ pub(super) fn build_points(m: &Model, opts: &Options) -> Result<Points> {
     }
     let n_uni = n_uni as usize;
     let k_lo = k_lo as i64;
+    let kept = kinks(m, u0, u1, delta)?;
+    let total = n_uni + kept.len();
+    let mut tau = Vec::with_capacity(total);
+    let mut u = Vec::with_capacity(total);
+    let mut d1 = Vec::with_capacity(total);
+    let mut d2 = Vec::with_capacity(total);
+    let mut brk = Vec::with_capacity(total);
+    let mut owner = Vec::with_capacity(total);
+    let (mut piece, mut seg) = (0, 0);
+    // A kept point's beat is exact; a uniform one's is the warp's.
+    let mut push = |t: f64, x: Option<f64>| {
+        let w = m.warp.eval_near(t, &mut piece);
+        brk.push(x.is_some());
+        let x = x.unwrap_or(w[0]);
+        tau.push(t);
+        u.push(x);
+        d1.push(w[1]);
+        d2.push(w[2]);
+        owner.push(m.segment_near(x, &mut seg) as u32);
+    };
+    let min_gap = 0.25 * delta;
+    let mut e = 0;
+    for i in 0..n_uni {
+        let t = anchor + (k_lo + i as i64) as f64 * delta;
+        while e < kept.len() && kept[e].0 <= t {
+            push(kept[e].0, Some(kept[e].1));
+            e += 1;
+        }
+        let near_prev = e > 0 && t - kept[e - 1].0 < min_gap;
+        let near_next = e < kept.len() && kept[e].0 - t < min_gap;
+        if !(near_prev || near_next) {
+            push(t, None);
+        }
+    }
+    while e < kept.len() {
+        push(kept[e].0, Some(kept[e].1));
+        e += 1;
+    }
+    let (stencil, cent) = stencils(&tau, &brk);
+    Ok(Points {
+        tau,
+        u,
+        d1,
+        d2,
+        owner,
+        stencil,
+        cent,
+    })
+}
+
+/// The points where the checked quantities may kink, `(tau, u, is a segment
+/// boundary)` in order: segment boundaries, blend edges, the knots of the
+/// coarsest and finest layers and the integer beats in `[u0, u1]`, those
+/// closer than round-off (`1e-9 delta` [s]) merged.
+fn kinks(m: &Model, u0: f64, u1: f64, delta: f64) -> Result<Vec<(f64, f64, bool)>> {
+    let b = &m.bounds;
+    let s_n = m.n_segments();
     // Extra points in beats; `true` marks segment boundaries, which win ties.
     let mut extras: Vec<(f64, bool)> = b.iter().map(|&x| (x, true)).collect();
     let half = 0.5 * m.blend;
@@ -86,7 +143,6 @@ pub(super) fn build_points(m: &Model, opts: &Options) -> Result<Points> {
     }
     extras.retain(|&(x, _)| x >= u0 && x <= u1);
     extras.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let min_gap = 0.25 * delta;
     // Kinks are kept however close: merging two would leave one inside a
     // stencil that assumes smoothness. Only coinciding ones (up to round-off)
     // are one point.
@@ -103,42 +159,12 @@ pub(super) fn build_points(m: &Model, opts: &Options) -> Result<Points> {
             _ => kept.push((t, x, prio)),
         }
     }
-    let total = n_uni + kept.len();
-    let mut tau = Vec::with_capacity(total);
-    let mut u = Vec::with_capacity(total);
-    let mut d1 = Vec::with_capacity(total);
-    let mut d2 = Vec::with_capacity(total);
-    let mut brk = Vec::with_capacity(total);
-    let mut owner = Vec::with_capacity(total);
-    let (mut piece, mut seg) = (0, 0);
-    // A kept point's beat is exact; a uniform one's is the warp's.
-    let mut push = |t: f64, x: Option<f64>| {
-        let w = m.warp.eval_near(t, &mut piece);
-        brk.push(x.is_some());
-        let x = x.unwrap_or(w[0]);
-        tau.push(t);
-        u.push(x);
-        d1.push(w[1]);
-        d2.push(w[2]);
-        owner.push(m.segment_near(x, &mut seg) as u32);
-    };
-    let mut e = 0;
-    for i in 0..n_uni {
-        let t = anchor + (k_lo + i as i64) as f64 * delta;
-        while e < kept.len() && kept[e].0 <= t {
-            push(kept[e].0, Some(kept[e].1));
-            e += 1;
-        }
-        let near_prev = e > 0 && t - kept[e - 1].0 < min_gap;
-        let near_next = e < kept.len() && kept[e].0 - t < min_gap;
-        if !(near_prev || near_next) {
-            push(t, None);
-        }
-    }
-    while e < kept.len() {
-        push(kept[e].0, Some(kept[e].1));
-        e += 1;
-    }
+    Ok(kept)
+}
+
+/// The second-difference stencil at each point and the stencil centres
+/// used there (see [`Points`]); `brk` marks the kinks.
+fn stencils(tau: &[f64], brk: &[bool]) -> (Vec<[f64; 3]>, Vec<[u32; 2]>) {
     let n = tau.len();
     let mut stencil = vec![[0.0; 3]; n];
     for p in 1..n.saturating_sub(1) {
@@ -164,15 +190,7 @@ pub(super) fn build_points(m: &Model, opts: &Options) -> Result<Points> {
             [a as u32, b as u32]
         })
         .collect();
-    Ok(Points {
-        tau,
-        u,
-        d1,
-        d2,
-        owner,
-        stencil,
-        cent,
-    })
+    (stencil, cent)
 }
 
 /// Bounds of the checked quantities (position, velocity, acceleration) of one joint.
