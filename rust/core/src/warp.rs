@@ -252,33 +252,7 @@ impl TimeWarp {
         if y == 0.0 {
             return self.times[i];
         }
-        let c = &self.pieces[i];
-        // Newton on the increasing piece, kept inside a bisection bracket.
-        let (mut lo, mut hi) = (0.0, 1.0);
-        let mut s = y.clamp(0.0, 1.0);
-        for _ in 0..100 {
-            let f = s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5])))) - y;
-            if f == 0.0 {
-                break;
-            }
-            if f > 0.0 {
-                hi = s;
-            } else {
-                lo = s;
-            }
-            let d = c[1] + s * (2.0 * c[2] + s * (3.0 * c[3] + s * (4.0 * c[4] + s * 5.0 * c[5])));
-            let mut next = s - f / d;
-            if !(next >= lo && next <= hi) {
-                next = 0.5 * (lo + hi);
-            }
-            let step = (next - s).abs();
-            s = next;
-            // Newton converges quadratically: once a step is at round-off
-            // (s is in [0, 1]), the next would only oscillate in the last bit.
-            if step <= 4.0 * f64::EPSILON || hi - lo <= 4.0 * f64::EPSILON {
-                break;
-            }
-        }
+        let s = solve_piece(&self.pieces[i], y, (0.0, 1.0), y.clamp(0.0, 1.0));
         self.times[i] + s * h
     }
 
@@ -291,6 +265,36 @@ impl TimeWarp {
         }
         Ok(())
     }
+}
+
+/// The `s` in the bracket `[lo, hi]` (within [0, 1]) where the increasing
+/// piece `p(s) = sum_k c[k] s^k` (`c[0] = 0`) reaches `y`: Newton from `s`,
+/// kept inside the bracket by bisection.
+pub(crate) fn solve_piece(c: &[f64; 6], y: f64, (mut lo, mut hi): (f64, f64), mut s: f64) -> f64 {
+    for _ in 0..100 {
+        let f = s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5])))) - y;
+        if f == 0.0 {
+            break;
+        }
+        if f > 0.0 {
+            hi = s;
+        } else {
+            lo = s;
+        }
+        let d = c[1] + s * (2.0 * c[2] + s * (3.0 * c[3] + s * (4.0 * c[4] + s * 5.0 * c[5])));
+        let mut next = s - f / d;
+        if !(next >= lo && next <= hi) {
+            next = 0.5 * (lo + hi);
+        }
+        let step = (next - s).abs();
+        s = next;
+        // Newton converges quadratically: once a step is at round-off
+        // (s is in [0, 1]), the next would only oscillate in the last bit.
+        if step <= 4.0 * f64::EPSILON || hi - lo <= 4.0 * f64::EPSILON {
+            break;
+        }
+    }
+    s
 }
 
 /// Whether `p'(s) > 0` on [0, 1] for `p(s) = sum_k c[k] s^k`: the quartic

@@ -76,33 +76,15 @@ impl WarpPart {
             Self::Linear(r) => return (f64::NAN, r, 0.0),
         };
         let y = u - beat;
-        let (mut lo, mut hi) = (((ta - t0) / h).max(0.0), ((tb - t0) / h).min(1.0));
+        let (lo, hi) = (((ta - t0) / h).max(0.0), ((tb - t0) / h).min(1.0));
         let (wl, wh) = (w.eval(lo), w.eval(hi));
-        let mut s = if wh > wl {
+        let start = if wh > wl {
             (lo + (y - wl) / (wh - wl) * (hi - lo)).clamp(lo, hi)
         } else {
             lo
         };
-        for _ in 0..60 {
-            let f = w.eval(s) - y;
-            if f == 0.0 {
-                break;
-            }
-            if f > 0.0 {
-                hi = s;
-            } else {
-                lo = s;
-            }
-            let mut next = s - f / w1.eval(s);
-            if !(next >= lo && next <= hi) {
-                next = 0.5 * (lo + hi);
-            }
-            let step = (next - s).abs();
-            s = next;
-            if step <= 4.0 * f64::EPSILON || hi - lo <= 4.0 * f64::EPSILON {
-                break;
-            }
-        }
+        let c: &[f64; 6] = w.c[..6].try_into().expect("a quintic");
+        let s = crate::warp::solve_piece(c, y, (lo, hi), start);
         (t0 + s * h, w1.eval(s) / h, w2.eval(s) / (h * h))
     }
 
