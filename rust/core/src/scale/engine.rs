@@ -240,7 +240,7 @@ impl Engine<'_> {
         for k in 0..l_n {
             for j in 0..jn {
                 for nn in 0..orders {
-                    acc[nn * jn + j] += mixed(&beta, k, nn, j);
+                    acc[nn * jn + j] += mixed(beta, k, nn, j);
                 }
             }
             chain.write(&mut d.v, acc, k + 1);
