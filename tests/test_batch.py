@@ -301,3 +301,33 @@ def test_longest_hold():
     v[(t >= 1.0) & (t <= 2.5), :] = 0.0
     assert batch.longest_hold(t, v, [1.0, 1.0]) == pytest.approx(1.5, abs=0.011)
     assert batch.longest_hold(t, np.ones((t.size, 2)), [1.0, 1.0]) == 0.0
+
+
+def test_compare_columns_measure_against_the_baselines(shared):
+    """``compare=True`` adds retempo's detail, range of motion and plateau
+    against the better of clip and Pollard, equal to what `compare` prints,
+    as another case (another key)."""
+    from retempo.batch.runner import compare_summary
+
+    (case,) = batch.corpus_cases(
+        shared / "data",
+        robots=["hrp2"],
+        speeds=[1.5],
+        beat_sources=["120bpm"],
+        take="05_05",
+        compare=True,
+    )
+    row = batch.run_case(case)
+    assert row["ok"], row["error"]
+    assert row["compare"] is True
+    best = row["compare_detail_best_baseline"]
+    assert row["compare_detail_vs_best"] == pytest.approx(row["compare_detail"] / best)
+    kept = row["compare_range_kept_best_baseline"]
+    assert row["compare_range_vs_best"] == pytest.approx(row["compare_range_kept"] / kept)
+    assert 0.0 < row["compare_range_kept"] <= 1.5 and 0.0 < kept <= 1.5
+    # retempo's output is C2 within the limits: no plateau like the clip's.
+    assert row["compare_plateau_s"] < row["compare_plateau_best_baseline_s"]
+    plain = batch.Case(case.take, case.skeleton, case.fps, "hrp2", 1.5, "120bpm")
+    assert plain.key != case.key
+    text = compare_summary([row, batch.run_case(plain)])
+    assert "detail/best" in text and text.count("\n") == 3  # title, head, rule, one group

@@ -36,6 +36,7 @@ def corpus_cases(
     policy: str | None = None,
     take: str | Sequence[str] | None = None,
     perform: bool = False,
+    compare: bool = False,
 ) -> list[Case]:
     """Every take of the shared data folder x ``robots`` x ``speeds`` x ``beat_sources``.
 
@@ -45,7 +46,8 @@ def corpus_cases(
     ``("hrp2", "jvrc1", <data_dir>/../robots/hrp4c/HRP4Cmain.urdf)``.
     ``policy``: default :func:`default_policy`. ``take``: a glob (or several) on
     the file name or stem (``"05_*"``, ``"*.bvh"``) keeps only the takes matched.
-    ``perform``: also measure the live performer (:attr:`Case.perform`).
+    ``perform``: also measure the live performer (:attr:`Case.perform`);
+    ``compare``: also measure against the baselines (:attr:`Case.compare`).
     """
     root = Path(os.path.abspath(os.fspath(data_dir)))
     if not root.is_dir():
@@ -71,7 +73,18 @@ def corpus_cases(
             )
         ]
     return [
-        Case(path, skel, fps, robot, float(speed), str(beats), policy, bool(simulate), perform)
+        Case(
+            path,
+            skel,
+            fps,
+            robot,
+            float(speed),
+            str(beats),
+            policy,
+            bool(simulate),
+            perform,
+            bool(compare),
+        )  # fmt: skip
         for path, skel, fps in takes
         for robot in specs
         for speed in speeds

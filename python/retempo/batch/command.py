@@ -36,6 +36,11 @@ from .runner import SCHEDULER_ENV, run, summary
     help="Also follow the target beats live (and a +-20 % tempo ramp) with the performer.",
 )
 @click.option(
+    "--compare",
+    is_flag=True,
+    help="Also run the clip and Pollard baselines and measure detail, range and plateaus.",
+)
+@click.option(
     "-o",
     "--output",
     type=click.Path(dir_okay=False),
@@ -61,6 +66,7 @@ def batch_command(
     scheduler: str | None,
     simulate: bool,
     perform: bool,
+    compare: bool,
     output: str,
     resume: bool,
     take_globs: tuple[str, ...],
@@ -78,6 +84,7 @@ def batch_command(
         policy=policy,
         take=take_globs or None,
         perform=perform,
+        compare=compare,
     )
     if not cases:
         raise RetempoError(

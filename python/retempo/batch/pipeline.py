@@ -30,6 +30,7 @@ def _empty_row(case: Case) -> dict[str, Any]:
         policy=str(case.policy),
         simulate=bool(case.simulate),
         perform=bool(case.perform),
+        compare=bool(case.compare),
         take_name=Path(str(case.take)).stem,
         robot_name=robot_label(case.robot),
         skeleton=None if case.skeleton is None else str(case.skeleton),
@@ -77,6 +78,10 @@ class Case:
             :class:`retempo.Performer`, once as they are and once under a
             +-20 % tempo ramp, and measure it against the offline result
             (see :func:`perform_stats`).
+        compare: Also run the baselines (clip and Pollard's filter) on the
+            same input and measure the detail kept, the range of motion
+            kept and the longest velocity plateau of retempo and of the
+            better baseline (:func:`compare_stats`).
     """
 
     take: str
@@ -88,9 +93,10 @@ class Case:
     policy: str = field(default_factory=default_policy)
     simulate: bool = False
     perform: bool = False
+    compare: bool = False
 
     @property
-    def key(self) -> tuple[str, str, float, str, str, bool, bool]:
+    def key(self) -> tuple[str, str, float, str, str, bool, bool, bool]:
         """The values of :data:`KEY_COLUMNS`."""
         return key(
             self.take,
@@ -100,6 +106,7 @@ class Case:
             self.policy,
             self.simulate,
             self.perform,
+            self.compare,
         )
 
     def execute(self, row: dict[str, Any]) -> None:
@@ -202,6 +209,9 @@ def run_pipeline(case: Case, row: dict[str, Any]) -> None:
         if case.perform:
             row["stage"] = "perform"
             row.update(perform_stats(traj, grid, robot, case.speed))
+        if case.compare:
+            row["stage"] = "compare"
+            row.update(compare_stats(traj, grid, robot, case, result))
         if case.simulate:
             row["stage"] = "simulate"
             from ..physics.simulation import simulate
@@ -218,6 +228,30 @@ def run_pipeline(case: Case, row: dict[str, Any]) -> None:
     finally:
         if messages:
             row["warnings"] = "; ".join(dict.fromkeys(messages))
+
+
+def compare_stats(traj: Any, grid: Any, robot: Any, case: Case, result: Any) -> dict[str, Any]:
+    """The ``compare_*`` columns: :func:`retempo.compare`'s detail kept,
+    range of motion kept and longest velocity plateau for retempo's
+    ``result`` and for the better of the clip and Pollard baselines (the
+    larger detail and range, the shorter plateau), and retempo's share of
+    the better baseline's detail and range."""
+    from ..scaling.compare import compare
+
+    rows = compare(traj, grid, speed=case.speed, robot=robot, policy=case.policy, ours=result).rows
+    ours, base = rows["retempo"], [rows["clip"], rows["pollard"]]
+    detail = max(b["detail"] for b in base)
+    kept = max(b["range_kept"] for b in base)
+    return {
+        "compare_detail": ours["detail"],
+        "compare_detail_best_baseline": detail,
+        "compare_detail_vs_best": ours["detail"] / detail if detail > 0 else None,
+        "compare_range_kept": ours["range_kept"],
+        "compare_range_kept_best_baseline": kept,
+        "compare_range_vs_best": ours["range_kept"] / kept if kept > 0 else None,
+        "compare_plateau_s": ours["plateau_s"],
+        "compare_plateau_best_baseline_s": min(b["plateau_s"] for b in base),
+    }
 
 
 def run_case(case: Case) -> dict[str, Any]:

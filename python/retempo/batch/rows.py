@@ -21,7 +21,16 @@ WRITE_INTERVAL_S = 1.0
 """Rows are rewritten at most this often [s] while a batch runs (and at its end)."""
 
 
-KEY_COLUMNS = ("take", "robot", "speed", "beat_source", "policy", "simulate", "perform")
+KEY_COLUMNS = (
+    "take",
+    "robot",
+    "speed",
+    "beat_source",
+    "policy",
+    "simulate",
+    "perform",
+    "compare",
+)
 """A case's identity: rows with the same values are the same case (for resume)."""
 
 
@@ -34,6 +43,7 @@ _TYPES: dict[str, type] = {
     "policy": str,
     "simulate": bool,
     "perform": bool,
+    "compare": bool,
     "take_name": str,
     "robot_name": str,
     "skeleton": str,
@@ -76,6 +86,14 @@ _TYPES: dict[str, type] = {
     "perform_hold_offline_beats": float,
     "perform_max_velocity_ratio": float,
     "perform_max_position_violation_rad": float,
+    "compare_detail": float,
+    "compare_detail_best_baseline": float,
+    "compare_detail_vs_best": float,
+    "compare_range_kept": float,
+    "compare_range_kept_best_baseline": float,
+    "compare_range_vs_best": float,
+    "compare_plateau_s": float,
+    "compare_plateau_best_baseline_s": float,
     "warnings": str,
     "seconds": float,
 }
@@ -86,8 +104,10 @@ COLUMNS = tuple(_TYPES)
 
 
 def row_key(row: Mapping[str, Any]) -> tuple:
-    # Rows written before the performer column have none: they did not perform.
-    return key(*(row.get(c) if c != "perform" else row.get(c) or False for c in KEY_COLUMNS))
+    # Rows written before the performer and compare columns have none: they
+    # did neither.
+    flags = ("perform", "compare")
+    return key(*(row.get(c) or False if c in flags else row.get(c) for c in KEY_COLUMNS))
 
 
 def _typed(column: str, value: Any) -> Any:
@@ -196,7 +216,14 @@ def existing(paths: Iterable[Path | None]) -> list[dict[str, Any]]:
 
 
 def key(
-    take: Any, robot: Any, speed: Any, beats: Any, policy: Any, sim: Any, perform: Any = False
+    take: Any,
+    robot: Any,
+    speed: Any,
+    beats: Any,
+    policy: Any,
+    sim: Any,
+    perform: Any = False,
+    compare: Any = False,
 ) -> tuple:
     return (
         str(take),
@@ -206,6 +233,7 @@ def key(
         str(policy),
         as_bool(sim),
         as_bool(perform),
+        as_bool(compare),
     )
 
 

@@ -341,4 +341,49 @@ def summary(rows: Iterable[Mapping[str, Any]]) -> str:
             errors[str(r["error_type"])] = errors.get(str(r["error_type"]), 0) + 1
     if errors:
         out.append("errors: " + ", ".join(f"{k} {v}" for k, v in sorted(errors.items())))
+    compared = compare_summary(rows)
+    if compared:
+        out += ["", compared]
+    return "\n".join(out)
+
+
+def compare_summary(rows: Iterable[Mapping[str, Any]]) -> str:
+    """For the rows measured against the baselines (``compare_*``), per
+    robot x speed: retempo's detail and range of motion as a share of the
+    better baseline's (median, worst, and the share of cases at >= 90 %),
+    and the longest velocity plateau of retempo and of the better baseline
+    (worst case); empty when no row has them."""
+    groups: dict[tuple[str, float], list[Mapping[str, Any]]] = {}
+    for r in rows:
+        if r.get("compare_detail_vs_best") is None:
+            continue
+        label = r.get("robot_name") or robot_label(str(r.get("robot")))
+        groups.setdefault((str(label), float(r.get("speed") or 0.0)), []).append(r)
+    if not groups:
+        return ""
+
+    def stats(rs: list[Mapping[str, Any]], col: str) -> str:
+        x = [float(r[col]) for r in rs if r.get(col) is not None]
+        if not x:
+            return f"{'-':>22}"
+        good = 100.0 * sum(v >= 0.9 for v in x) / len(x)
+        return f"{statistics.median(x):>6.2f} {min(x):>6.2f} {good:>7.0f}%"
+
+    def worst(rs: list[Mapping[str, Any]], col: str) -> str:
+        x = [float(r[col]) for r in rs if r.get(col) is not None]
+        return _fmt(max(x) if x else None, ".2f")
+
+    head = (
+        f"{'robot':<12} {'speed':>5} {'cases':>5} "
+        f"{'detail/best: med  worst  >=0.9':>31} {'range/best: med  worst  >=0.9':>30} "
+        f"{'plateau s ours/base':>20}"
+    )
+    out = ["against the better of clip and Pollard", head, "-" * len(head)]
+    for (name, speed), rs in sorted(groups.items()):
+        ours, base = worst(rs, "compare_plateau_s"), worst(rs, "compare_plateau_best_baseline_s")
+        plateau = f"{ours} / {base}"
+        out.append(
+            f"{name:<12} {speed:>5g} {len(rs):>5} {stats(rs, 'compare_detail_vs_best'):>31} "
+            f"{stats(rs, 'compare_range_vs_best'):>30} {plateau:>20}"
+        )
     return "\n".join(out)

@@ -96,6 +96,7 @@ def compare(
     keyposes: Any = "auto",
     policy: str = _SCALE_POLICY,
     on_infeasible: str | None = None,
+    ours: Any = None,
 ) -> Comparison:
     """Scale ``trajectory`` with :func:`retempo.scale` and each baseline, and
     measure: the largest velocity / limit and position violation (on the
@@ -113,7 +114,11 @@ def compare(
     ``policy`` (or its newer name ``on_infeasible``) is passed to
     :func:`retempo.scale` (same default). When retempo
     cannot meet the limits its best effort is measured, a note says so and
-    :attr:`Comparison.feasible` is False."""
+    :attr:`Comparison.feasible` is False.
+
+    ``ours``: a :class:`retempo.ScaleResult` of :func:`retempo.scale` with
+    these same arguments, measured instead of scaling again (the corpus
+    runner has one already)."""
     policy = infeasible_policy(policy, on_infeasible)
     common = dict(speed=speed, target_beats=target_beats, robot=robot, limits=limits, rate=rate)
     plan = resolve(trajectory, beats, **common)
@@ -121,12 +126,13 @@ def compare(
     notes = []
     outputs: dict[str, JointTrajectory] = {}
     infeasible = None
-    try:
-        ours = scale(trajectory, beats, keyposes=kp, policy=policy, **common)
-    except InfeasibleError as exc:
-        if exc.result is None:
-            raise
-        ours, infeasible = exc.result, str(exc)
+    if ours is None:
+        try:
+            ours = scale(trajectory, beats, keyposes=kp, policy=policy, **common)
+        except InfeasibleError as exc:
+            if exc.result is None:
+                raise
+            ours, infeasible = exc.result, str(exc)
     feasible = infeasible is None and bool(ours.report.feasible)
     if not feasible:
         notes.append(f"retempo: infeasible ({len(ours.report.problems)} segment/joint pairs)")
