@@ -17,7 +17,7 @@ PIP_PROGRESS := $(if $(CI),-q,)
 # Headless OpenGL for MuJoCo's offscreen renderer (EGL, with OSMesa as fallback).
 SYSTEM_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libosmesa6
 
-.PHONY: install system-deps demo test test-rust test-python lint bench corpus corpus-perform fuzz-limits fuzz-parsers fuzz-smoke clean
+.PHONY: install system-deps demo test test-rust test-python lint bench corpus corpus-perform corpus-compare fuzz-limits fuzz-parsers fuzz-smoke clean
 
 system-deps:
 	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
@@ -85,6 +85,16 @@ corpus-perform: install
 	$(VENV)/bin/retempo batch --data ../shared/data --robot hrp2 --robot jvrc1 \
 		--robot ../shared/robots/hrp4c/HRP4Cmain.urdf \
 		--speed 1.0 --beats motion --perform -o $(PERFORM_OUT)
+
+# Against the baselines (issue "keep the dance"): every take and bundled
+# robot at 1.0-2.0x, detail, range of motion and plateaus of retempo and of
+# the better of clip and Pollard.
+COMPARE_OUT ?= out/corpus/compare.csv
+corpus-compare: install
+	$(VENV)/bin/retempo batch --data ../shared/data --robot hrp2 --robot jvrc1 \
+		--robot ../shared/robots/hrp4c/HRP4Cmain.urdf \
+		--speed 1.0 --speed 1.2 --speed 1.5 --speed 2.0 \
+		--beats motion --beats 120bpm --compare -o $(COMPARE_OUT)
 
 bench: install
 	$(PY) benches/bench_bspline.py
