@@ -8,7 +8,10 @@
 //! compiled for those features, so the kernel's loops vectorise four lanes
 //! wide; elsewhere it runs as plain code with `fma = false`. (Without the
 //! attribute the closure, called from both branches, stays a function of
-//! its own, compiled without the features.) Kernels that must give the plain
+//! its own, compiled without the features.) The kernel stays a function of
+//! its own with the slices as parameters, rather than a body inside the
+//! closure: a function's `&mut` parameters keep their `noalias` when it
+//! is inlined, a closure's captures do not. Kernels that must give the plain
 //! build's results bit for bit ignore `fma` (Rust never contracts `a * b + c`
 //! on its own).
 
