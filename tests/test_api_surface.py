@@ -99,10 +99,12 @@ def test_limits_cross_into_the_core_validated_once():
 
 def test_kernel_options_are_keyword_only():
     params = inspect.signature(_core.scale_layers).parameters
-    options = {"rate", "oversample", "margin", "blend", "max_iterations", "fail_fast"}
+    flags = {"fail_fast": False, "exact_maxima": True}
+    options = {"rate", "oversample", "margin", "blend", "max_iterations", *flags}
     assert {n for n, p in params.items() if p.kind is p.KEYWORD_ONLY} == options
     # Left out, they take the core's defaults: one place, not repeated here.
-    assert all(params[n].default is None for n in options - {"rate", "fail_fast"})
+    assert all(params[n].default is None for n in options - {"rate", *flags})
+    assert {n: params[n].default for n in flags} == flags
 
 
 def test_a_problem_is_a_typed_record_that_reads_as_a_mapping():
