@@ -100,6 +100,21 @@ fn eval(r: &Scaled, tau: &[f64], nu: u32) -> Vec<f64> {
 }
 
 /// Max |nu-th derivative| per joint of the full hierarchy under `warp`.
+/// Beat times of `beats` half-second beats played `speed` times faster,
+/// each interval jittered by `jitter` of a sinusoid (`freq` per beat).
+fn jittered_beats(beats: usize, speed: f64, jitter: f64, phase: f64, freq: f64) -> Vec<f64> {
+    let mut t = vec![0.0];
+    for i in 0..beats {
+        t.push(t[i] + (0.5 + jitter * (phase + freq * i as f64).sin()) / speed);
+    }
+    t
+}
+
+/// 2001 times over `[0, end]` to probe a motion's peaks on.
+fn probe_times(end: f64) -> Vec<f64> {
+    (0..=2000).map(|i| end * i as f64 / 2000.0).collect()
+}
+
 fn full_peak(st: &Setup, warp: &TimeWarp, tau: &[f64], nu: u32) -> Vec<f64> {
     let jn = st.joints;
     let mut peak = vec![0.0f64; jn];
@@ -743,14 +758,10 @@ proptest::proptest! {
     ) {
         let beats = 6;
         let st = setup_with(2, beats, 3, &[0.0, 0.0], |j, x| 0.3 * (5.1 * x + phase + j as f64).sin());
-        let mut t = vec![0.0];
-        for i in 0..beats {
-            let d = (0.5 + jitter * (phase + 2.3 * i as f64).sin()) / speed;
-            t.push(t[i] + d);
-        }
+        let t = jittered_beats(beats, speed, jitter, phase, 2.3);
         let warp = TimeWarp::new(&t).unwrap();
         let opts = Options { blend, ..Options::new(120.0) };
-        let probe: Vec<f64> = (0..=2000).map(|i| t[beats] * i as f64 / 2000.0).collect();
+        let probe = probe_times(t[beats]);
         let (p, v, a) = (
             full_peak(&st, &warp, &probe, 0),
             full_peak(&st, &warp, &probe, 1),
@@ -816,12 +827,9 @@ proptest::proptest! {
     ) {
         let beats = 6;
         let st = setup_with(2, beats, 3, &[0.0, 0.0], |j, x| 0.3 * (4.3 * x + phase + j as f64).sin());
-        let mut t = vec![0.0];
-        for i in 0..beats {
-            t.push(t[i] + (0.5 + jitter * (phase + 1.9 * i as f64).sin()) / speed);
-        }
+        let t = jittered_beats(beats, speed, jitter, phase, 1.9);
         let warp = TimeWarp::new(&t).unwrap();
-        let probe: Vec<f64> = (0..=2000).map(|i| t[beats] * i as f64 / 2000.0).collect();
+        let probe = probe_times(t[beats]);
         let v = full_peak(&st, &warp, &probe, 1);
         let a = full_peak(&st, &warp, &probe, 2);
         let vmax = [vfrac * v[0], vfrac * v[1]];
