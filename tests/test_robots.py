@@ -451,7 +451,8 @@ def test_mujoco_compile_errors_name_the_users_line(tmp_path):
 
 
 def test_mujoco_mesh_errors_name_the_users_file_line_and_mesh(tmp_path):
-    (tmp_path / "broken.stl").write_bytes(b"not an STL file" * 10)
+    # A binary STL (by its size) of one degenerate triangle: MuJoCo reads it and fails.
+    (tmp_path / "broken.stl").write_bytes(b"\0" * 80 + (1).to_bytes(4, "little") + b"\0" * 50)
     text = TOY_URDF.replace("package://toy/meshes/base.dae", "broken.stl")
     path = tmp_path / "toy.urdf"
     path.write_text(text)

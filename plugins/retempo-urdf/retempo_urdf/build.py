@@ -47,6 +47,14 @@ def _principal(inertia: Any, mass: float) -> tuple[Any, Any, bool]:
     return fixed, v, bool(np.any(np.abs(fixed - w) > 1e-12 * max(1.0, float(np.abs(w).max()))))
 
 
+def _binary_stl(data: bytes | None) -> bool:
+    """Whether ``data`` has a binary STL's size: an 80-byte header, a triangle
+    count and 50 bytes per triangle (an ASCII STL does not)."""
+    if data is None or len(data) < 84:
+        return False
+    return len(data) == 84 + 50 * int.from_bytes(data[80:84], "little")
+
+
 def _origin(el: ET.Element | None) -> tuple[Any, Any]:
     # Values were checked (and normalised) by parse_urdf.
     if el is None:
@@ -196,7 +204,11 @@ def _prepare(model: UrdfModel, meshes: MeshFinder) -> _Prepared:
                 if found is not None:
                     direct = found.suffix.lower() in MUJOCO_MESH_FORMATS
                     try:
-                        data = read_confined(found) if direct else convert_mesh(found, scale)
+                        data = read_confined(found) if direct else None
+                        if direct and found.suffix.lower() == ".stl" and not _binary_stl(data):
+                            direct, data = False, None  # MuJoCo reads binary STL only
+                        if not direct:
+                            data = convert_mesh(found, scale)
                     except OSError:
                         data = None
             except UnsafePath as exc:
@@ -386,17 +398,33 @@ def build_mujoco_model(
             stacklevel=3,
         )
 
-    try:
-        spec = mujoco.MjSpec.from_string(prep.xml, assets=prep.assets)
-    except Exception as exc:
-        raise _mujoco_error(urdf, prep, exc, parsing=True) from None
-    _annotate(spec, urdf, prep)
-    try:
-        return _finish(mujoco, spec, urdf, floating_base, world_root, floor, armature, home)
-    except RetempoError:
-        raise
-    except Exception as exc:  # MuJoCo's compiler, or its spec editing (repeated names, ...)
-        raise _mujoco_error(urdf, prep, exc, parsing=False) from None
+    for shell in (False, True):
+        try:
+            spec = mujoco.MjSpec.from_string(prep.xml, assets=prep.assets)
+        except Exception as exc:
+            raise _mujoco_error(urdf, prep, exc, parsing=True) from None
+        _annotate(spec, urdf, prep)
+        if shell:
+            for mesh in spec.meshes:
+                mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+        try:
+            return _finish(mujoco, spec, urdf, floating_base, world_root, floor, armature, home)
+        except RetempoError:
+            raise
+        except Exception as exc:  # MuJoCo's compiler, or its spec editing (repeated names, ...)
+            # A flat or open collision mesh has no solid volume, though the URDF
+            # states the link's inertia: compile its meshes as shells instead.
+            if not shell and "mesh volume is too small" in str(exc):
+                if warn:
+                    warnings.warn(
+                        f"{urdf.path}: a collision mesh has no solid volume ({exc}); the"
+                        " meshes' own inertia is computed as a shell's",
+                        RobotWarning,
+                        stacklevel=3,
+                    )
+                continue
+            raise _mujoco_error(urdf, prep, exc, parsing=False) from None
+    raise AssertionError("unreachable")
 
 
 def _finish(

@@ -278,7 +278,7 @@ def _check_link(src: Src, link: Any, where: str) -> None:
         )
         size = float(np.abs(tensor).max())
         for k in ("ixx", "iyy", "izz"):
-            if g[k] < -1e-9 * size:  # type: ignore[operator]
+            if g[k] < -1e-9 * size - 1e-15:  # type: ignore[operator]
                 raise src.error(
                     el,
                     f"{where}: <inertia> {k}={written[k]!r} is negative"
@@ -287,7 +287,8 @@ def _check_link(src: Src, link: Any, where: str) -> None:
         w = np.linalg.eigvalsh(tensor)
         # CAD exports are often slightly indefinite (HRP-4C: -0.23 of the largest moment);
         # those are repaired later. Far from positive definite is not a body's inertia.
-        if w[0] < -0.5 * w[2]:
+        # A tensor of round-off around zero (iCub: ±2e-35) is a zero inertia, repaired too.
+        if w[0] < -0.5 * w[2] - 1e-12:
             raise src.error(
                 el,
                 f"{where}: <inertia> is not positive definite (principal moments"
