@@ -14,13 +14,7 @@ import numpy as np
 from retempo.errors import RetempoError
 from retempo.hookspecs import hookimpl
 from retempo.limits import JointLimits
-from retempo.robot import (
-    Robot,
-    RobotWarning,
-    guess_segments,
-    guess_upper_body,
-    mujoco_warnings,
-)
+from retempo.robot import Robot, RobotWarning, default_roles, mujoco_warnings
 
 from .build import build_mujoco_model
 from .parse import parse_urdf
@@ -101,11 +95,11 @@ def load_urdf(
     Args:
         path: The ``.urdf`` file.
         name: Robot name (default: the URDF's ``<robot name>``).
-        upper_body: Joints the scaler drives (default: guessed from joint names,
-            see :func:`retempo.robot.guess_upper_body`).
+        upper_body: Joints the scaler drives (default: the waist, neck and arm
+            joints found in the kinematic tree, see :func:`retempo.robot.find_roles`).
         control_rate: [Hz]; default 200.
         segments: ``{segment: (proximal body, distal body)}`` (link names);
-            default: guessed from the kinematic tree.
+            default: found in the kinematic tree (:func:`retempo.robot.find_roles`).
         rest_pose: [rad] over ``joint_names``, or ``{joint: value}`` (others 0);
             default 0. Clipped into the limits; also the model's ``"home"`` keyframe.
         package_dirs: ``{package: directory}`` for ``package://`` mesh paths.
@@ -153,17 +147,25 @@ def load_urdf(
         "effort": {j.name: j.effort for j in joints},
         "floating_base": floating_base and urdf.root_link != "world",
         "home_keyframe": "home",
+        "limits_from": f"the URDF's <limit> elements ({urdf.path.name})",
+        "control_rate_from": (
+            "retempo's default; a URDF states none" if control_rate is None else "given"
+        ),
         **stats,
     }
+    if upper_body is None or segments is None:
+        found_upper, found_segments, info["roles"] = default_roles(model, names, urdf.name)
+        upper_body = found_upper if upper_body is None else upper_body
+        segments = found_segments if segments is None else segments
     info.update(metadata or {})
     try:
         return Robot(
             name or urdf.name,
             names,
             limits,
-            upper_body=guess_upper_body(names) if upper_body is None else upper_body,
+            upper_body=upper_body,
             control_rate=DEFAULT_CONTROL_RATE if control_rate is None else control_rate,
-            segments=guess_segments(model, names) if segments is None else segments,
+            segments=segments,
             rest_pose=rest,
             model_factory=lambda: model,
             metadata=info,

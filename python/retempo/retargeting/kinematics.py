@@ -49,6 +49,16 @@ def torso_frame(
     return np.stack([fwd, lat, up], axis=-1)
 
 
+def robot_torso_frame(
+    pos: Mapping[int, FloatArray], pelvis: int, neck: int, left: int, right: int
+) -> FloatArray:
+    """:func:`torso_frame` of a robot from its body positions ``pos``; without
+    a neck body (``neck < 0``) the spine ends between the shoulders (a chest
+    body's origin may sit on the waist joint, which the chest turns about)."""
+    top = pos[neck] if neck >= 0 else 0.5 * (pos[left] + pos[right])
+    return torso_frame(pos[pelvis], top, pos[left], pos[right], "robot")
+
+
 def angle(a: FloatArray, b: FloatArray) -> FloatArray:
     """Angle between vectors [rad], accurate at 0 and π."""
     return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))

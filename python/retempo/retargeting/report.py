@@ -16,7 +16,15 @@ if TYPE_CHECKING:
     from ..robot import Robot
     from .solve import Human
 
-from .kinematics import LIMIT_ROOM, LIMIT_TOL, Arm, Kinematics, angle, segment, torso_frame
+from .kinematics import (
+    LIMIT_ROOM,
+    LIMIT_TOL,
+    Arm,
+    Kinematics,
+    angle,
+    robot_torso_frame,
+    segment,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,7 +114,7 @@ def build_report(
     upper: FloatArray,
 ) -> RetargetReport:
     bodies = [
-        neck,
+        *([neck] if neck >= 0 else []),
         tops["left"],
         tops["right"],
         *b_upper["left"],
@@ -115,7 +123,7 @@ def build_report(
         *b_fore["right"],
     ]
     _, pos = kin.fk(pelvis, bodies, q)
-    t_r = torso_frame(pos[pelvis], pos[neck], pos[tops["left"]], pos[tops["right"]], "robot")
+    t_r = robot_torso_frame(pos, pelvis, neck, tops["left"], tops["right"])
     trt = np.swapaxes(t_r, 1, 2)
     names = ["left_upper_arm", "left_forearm", "right_upper_arm", "right_forearm", "torso"]
     err = np.empty((q.shape[0], len(names)))

@@ -39,6 +39,7 @@ from .kinematics import (
     dls,
     keep_inside,
     lca,
+    robot_torso_frame,
     rotvec,
     segment,
     torso_frame,
@@ -236,8 +237,8 @@ def _chains(kin: Kinematics, robot: Robot, driven: set[int]) -> _Chains:
     if chest <= 0:
         raise RetempoError(f"robot {robot.name!r}: the two arms share no chest body")
     if pelvis_b < 0:
+        # No torso segment: the spine runs from the root to between the shoulders.
         pelvis_b = kin.ancestors(chest)[-1]
-        neck_b = chest
     for side in ("left", "right"):
         path = kin.path(chest, b_upper[side][0])
         arm_tops[side] = path[0] if path else b_upper[side][0]
@@ -290,12 +291,11 @@ def _solve(
 
     # Rest (zero-pose) frames of the robot.
     z1 = zero[None]
-    rot0, pos0 = kin.fk(base_pelvis, [neck_b, arm_tops["left"], arm_tops["right"], chest], z1)
+    tops = [arm_tops["left"], arm_tops["right"]] + ([neck_b] if neck_b >= 0 else [])
+    rot0, pos0 = kin.fk(base_pelvis, [*tops, chest], z1)
 
     def robot_torso(pos: Mapping[int, FloatArray]) -> FloatArray:
-        return torso_frame(
-            pos[base_pelvis], pos[neck_b], pos[arm_tops["left"]], pos[arm_tops["right"]], "robot"
-        )
+        return robot_torso_frame(pos, base_pelvis, neck_b, arm_tops["left"], arm_tops["right"])
 
     f0 = robot_torso(pos0)[0]  # in the pelvis body frame == P_r
 
@@ -304,14 +304,14 @@ def _solve(
 
     def chest_residual(frames: Any) -> Any:
         def residual(qq: FloatArray) -> FloatArray:
-            _, pos = kin.fk(base_pelvis, [neck_b, arm_tops["left"], arm_tops["right"]], qq)
+            _, pos = kin.fk(base_pelvis, tops, qq)
             rel = f0.T @ robot_torso(pos)
             return rotvec(np.swapaxes(rel, 1, 2) @ target_chest[frames])
 
         return residual
 
     q = dls(chest_residual, q, chest_joints, lower, upper, max(iterations, 1) * 2)
-    rot, pos = kin.fk(base_pelvis, [neck_b, arm_tops["left"], arm_tops["right"], chest], q)
+    rot, pos = kin.fk(base_pelvis, [*tops, chest], q)
     t_r = robot_torso(pos)  # (N, 3, 3) in the pelvis body frame
     # Torso frame in the chest body frame: where the arm and neck targets live.
     t_chest = np.swapaxes(rot[chest], 1, 2) @ t_r

@@ -8,7 +8,8 @@ MJCF ``.xml`` files to :func:`load_mjcf`.
 ``retempo.robots`` is the function :func:`robots`; this package is
 ``retempo.robot``: :mod:`.model` (the :class:`Robot`), :mod:`.loading`
 (:func:`load_robot`, :func:`robots`), :mod:`.mjcf`, :mod:`.files` (safe
-reading) and :mod:`.guess` (upper body and segments from joint names).
+reading), :mod:`.tree` (joint roles from the kinematic tree) and :mod:`.guess`
+(the fallback from joint names).
 """
 
 from .compile import mujoco_message, mujoco_warnings
@@ -17,15 +18,19 @@ from .guess import guess_segments, guess_upper_body
 from .loading import load_robot, looks_like_path, robots
 from .mjcf import load_mjcf
 from .model import DEFAULT_VELOCITY_LIMIT, REQUIRED_SEGMENTS, Robot, default_rest_pose
+from .tree import Roles, default_roles, find_roles
 
 __all__ = [
     "DEFAULT_VELOCITY_LIMIT",
     "REQUIRED_SEGMENTS",
     "Robot",
     "RobotWarning",
+    "Roles",
     "UnsafePath",
     "confined_file",
     "default_rest_pose",
+    "default_roles",
+    "find_roles",
     "guess_segments",
     "guess_upper_body",
     "load_mjcf",

@@ -1,5 +1,7 @@
 """Guessing a robot's upper-body joints and arm segments from its joint names
-and model."""
+and model: the fallback of :func:`retempo.robot.tree.default_roles` where the
+kinematic tree shows no two arms (a single arm, a toy model). Generic
+patterns only; a robot's own table belongs in its plugin."""
 
 from __future__ import annotations
 
@@ -15,13 +17,13 @@ if TYPE_CHECKING:
     pass
 
 
-# Name patterns shared by URDF/MJCF models of humanoids (HRP, JVRC, ROS conventions).
+# Name patterns shared by URDF/MJCF models of humanoids (ROS and other conventions).
 _LOWER = re.compile(r"leg|hip|knee|ankle|toe|foot|crotch|thigh|shin", re.I)
 
 
 _NOT_DRIVEN = re.compile(
     r"hand|finger|thumb|index|little|middle|ring|grip|eye|lid|brow|mouth|lip|cheek|jaw|"
-    r"[A-Z]*ARM_JOINT6|camera|lidar|laser",
+    r"camera|lidar|laser",
     re.I,
 )
 
@@ -31,10 +33,10 @@ _UPPER = re.compile(
 )
 
 
-_ELBOW = re.compile(r"elbow|ARM_JOINT3$", re.I)
+_ELBOW = re.compile(r"elbow", re.I)
 
 
-_WRIST = re.compile(r"wrist|ARM_JOINT[45]$", re.I)
+_WRIST = re.compile(r"wrist", re.I)
 
 
 _SIDES = {
@@ -64,11 +66,11 @@ def guess_segments(model: Any, joint_names: Sequence[str]) -> dict[str, tuple[st
     """Segments found from joint names and the kinematic tree.
 
     The side of a joint comes from its name (``L_``, ``LARM``, ``left``, ``_l``...)
-    or else from its body's name. For each side, the elbow joint (``*elbow*`` or
-    ``?ARM_JOINT3``) gives the elbow body; the upper arm runs from the topmost
+    or else from its body's name. For each side, the elbow joint (``*elbow*``)
+    gives the elbow body; the upper arm runs from the topmost
     body of that arm's chain (the shoulder) to the elbow body, and the forearm
     from the elbow body to the first body below it whose origin is over 2 cm
-    away and carries a wrist joint (``*wrist*`` or ``?ARM_JOINT4/5``), or else
+    away and carries a wrist joint (``*wrist*``), or else
     the first over 2 cm away. ``torso`` runs from the root body to the first
     neck/head joint's body when there is one.
     """

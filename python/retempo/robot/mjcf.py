@@ -23,8 +23,8 @@ if TYPE_CHECKING:
 
 from .compile import compile_mjcf, element_line
 from .files import RobotWarning
-from .guess import guess_segments, guess_upper_body
 from .model import DEFAULT_VELOCITY_LIMIT, Robot
+from .tree import default_roles
 
 
 def _numeric(mujoco: Any, model: Any, name: str) -> float | None:
@@ -140,14 +140,23 @@ def load_mjcf(
             if not np.all(np.isfinite(rest_pose)):
                 line = element_line(path, ("key", "name", "home"))
                 raise RetempoError(f"{path}:{line}: keyframe 'home' has a non-finite qpos")
+    metadata: dict[str, Any] = {
+        "source": str(path),
+        "limits_from": "the MJCF's joint ranges and velocity_limit:/acceleration_limit: numerics",
+        "control_rate_from": "given" if not from_file else "the MJCF (control_rate or timestep)",
+    }
+    if upper_body is None or segments is None:
+        found_upper, found_segments, metadata["roles"] = default_roles(model, joints, path.stem)
+        upper_body = found_upper if upper_body is None else upper_body
+        segments = found_segments if segments is None else segments
     return Robot(
         name or path.stem,
         joints,
         limits,
-        upper_body=guess_upper_body(joints) if upper_body is None else upper_body,
+        upper_body=upper_body,
         control_rate=control_rate,
-        segments=guess_segments(model, joints) if segments is None else segments,
+        segments=segments,
         rest_pose=rest_pose,
         mjcf_path=path,
-        metadata={"source": str(path)},
+        metadata=metadata,
     )

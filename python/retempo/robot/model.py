@@ -169,7 +169,9 @@ class Robot:
 
     def summary(self) -> dict[str, Any]:
         """Plain facts for listings (``retempo robots``): name, joint counts,
-        control rate [Hz], segment names, limit policy and source."""
+        control rate [Hz] and where it comes from, segment names, limit policy,
+        where the limits come from, how the joint roles were found
+        (``"given"``, ``"tree"`` or ``"names"``), source and licence."""
         return {
             "name": self.name,
             "joints": len(self.joint_names),
@@ -179,6 +181,10 @@ class Robot:
             "default_limit_policy": self.default_limit_policy,
             "has_acceleration_limits": self.limits.acceleration is not None,
             "source": self.metadata.get("source"),
+            "limits_from": self.metadata.get("limits_from", "not stated"),
+            "control_rate_from": self.metadata.get("control_rate_from", "not stated"),
+            "roles": self.metadata.get("roles", "given"),
+            "licence": self.metadata.get("licence"),
         }
 
     @property
