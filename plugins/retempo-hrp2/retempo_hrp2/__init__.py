@@ -65,6 +65,8 @@ def make_robot(**options: Any) -> Robot:
         metadata={
             "description": "HRP-2 (Kawada/AIST), MJCF written for retempo from published figures",
             "sources": "plugins/retempo-hrp2/README.md",
+            "limits_from": "published HRP-2 figures (retempo-hrp2 README, per joint)",
+            "control_rate_from": "HRP-2's 5 ms servo period (controlDT=0.005)",
             "root_body": "BODY",
             "root_joint": "WAIST",
             "torso_body": "CHEST_LINK1",

@@ -3,11 +3,13 @@ checks that run before any expensive work."""
 
 from __future__ import annotations
 
+import contextlib
 import inspect as _inspect
 import math
 import os
 import re
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +88,26 @@ def _fail(message: str) -> None:
     click.echo(f"retempo: error: {message}", err=True)
 
 
+@contextlib.contextmanager
+def _plain_warnings() -> Any:
+    """Warnings during a command as one line each, once: Python's default
+    adds the file and source line of the warning, which is noise to a user."""
+    seen: set[str] = set()
+    old = warnings.showwarning
+
+    def show(message: Any, category: Any, *_: Any, **__: Any) -> None:
+        text = cli_text(str(message))
+        if text not in seen:
+            seen.add(text)
+            click.echo(f"warning: {text}", err=True)
+
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = old
+
+
 class _Group(click.Group):
     """Exit status 1 for every kind of bad input, usage errors included, so
     that status 2 can mean "infeasible" for the commands that scale motion."""
@@ -108,7 +130,7 @@ class _Group(click.Group):
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
-            with _progress.reporting():
+            with _progress.reporting(), _plain_warnings():
                 return super().invoke(ctx)
         except (RetempoError, OSError) as exc:
             if ctx.params.get("debug"):

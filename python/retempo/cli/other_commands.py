@@ -263,7 +263,9 @@ def keyposes(
 
 @main.command("robots")
 def robots_cmd() -> None:
-    """List installed robots with their joints and control rate."""
+    """List installed robots (joints, control rate, where their limits come
+    from) and the loaders for robot files."""
+    from .. import plugins
     from ..robot import load_robot, robots
 
     for name in robots():
@@ -272,10 +274,20 @@ def robots_cmd() -> None:
         except RetempoError as exc:
             click.echo(f"{name}: BROKEN: {exc}")
             continue
+        how = str(info["roles"])
+        roles = ", roles from the kinematic tree" if how == "tree" else ""
+        roles = ", roles from joint names" if how.startswith("names") else roles
         click.echo(
-            f"{name}: {info['joints']} joints ({info['upper_body']} upper body), "
-            f"{info['control_rate']:g} Hz, limits policy {info['default_limit_policy']!r}"
+            f"{name}: {info['joints']} joints ({info['upper_body']} upper body"
+            f"{roles}), {info['control_rate']:g} Hz "
+            f"({info['control_rate_from']}), limits from {info['limits_from']}, "
+            f"limits policy {info['default_limit_policy']!r}"
+            + (f", licence {info['licence']}" if info["licence"] else "")
         )
+    loaders = plugins.get("robot_loaders")
+    for suffix in sorted(loaders):
+        where = getattr(loaders[suffix], "__module__", "?")
+        click.echo(f"files *{suffix}: {where}")
 
 
 @main.command("render")
