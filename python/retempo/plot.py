@@ -584,3 +584,47 @@ def fig8(
 
 angles_velocity = fig8
 """Alias of :func:`fig8`."""
+
+
+# -- robots ---------------------------------------------------------------------------
+
+
+def robot_sketch(robot: Any, *, path: str | Path | None = None) -> Figure:
+    """The robot in its rest pose, from the front and from the side: every
+    body's origin joined to its parent's (grey), and the segments retargeting
+    uses drawn thick and named (``retempo robots --check ROBOT --png FILE``)."""
+    from ._optional import import_mujoco
+
+    mujoco = import_mujoco()
+    model = robot.model()
+    data = mujoco.MjData(model)
+    qpos = np.array(model.qpos0)
+    for j, name in enumerate(robot.joint_names):
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        if jid >= 0:
+            qpos[model.jnt_qposadr[jid]] = robot.rest_pose[j]
+    data.qpos[:] = qpos
+    mujoco.mj_kinematics(model, data)
+    pos = np.array(data.xpos)
+    fig = figure_class()(figsize=(9, 6), layout="constrained")
+    axes = fig.subplots(1, 2)
+    for ax, (h, label) in zip(axes, ((1, "y (left) [m]"), (0, "x (forward) [m]")), strict=True):
+        for b in range(2, model.nbody):
+            p = int(model.body_parentid[b])
+            ax.plot(pos[[p, b], h], pos[[p, b], 2], color="0.7", lw=1)
+        for k, (seg, (a, b)) in enumerate(sorted(robot.segments.items())):
+            ia = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, a)
+            ib = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b)
+            if ia < 0 or ib < 0:
+                continue
+            color = TRAJECTORY_COLORS[k % len(TRAJECTORY_COLORS)]
+            ax.plot(pos[[ia, ib], h], pos[[ia, ib], 2], color=color, lw=4, label=seg)
+            ax.plot(pos[[ia, ib], h], pos[[ia, ib], 2], "o", color=color, ms=4)
+        ax.set_aspect("equal")
+        ax.set_xlabel(label)
+        ax.set_ylabel("z (up) [m]")
+        ax.grid(alpha=0.3)
+    axes[0].set_title(f"{robot.name}: rest pose, front")
+    axes[1].set_title("side")
+    axes[1].legend(loc="best", fontsize=8)
+    return _finish(fig, path)

@@ -437,13 +437,44 @@ table_type = _OutputFile(REPORT_SUFFIXES, "the table")
 render_type = _OutputFile(_render_suffixes, "the rendering")
 
 
-robot_option = click.option(
-    "--robot",
-    "robot_name",
-    required=True,
-    type=RobotName(),
-    help="Robot name (see `retempo robots`) or URDF/MJCF path.",
+_SPEC_KEY = "retempo.robot_spec"
+
+
+def _keep_spec(ctx: click.Context, param: Any, value: Any) -> Any:
+    if value is not None:
+        ctx.meta[_SPEC_KEY] = value
+    return value
+
+
+robot_spec_option = click.option(
+    "--robot-spec",
+    type=click.Path(exists=True, dir_okay=False),
+    expose_value=False,
+    callback=_keep_spec,
+    help="TOML file of overrides for the robot: segments, torso, upper body, rest pose, "
+    "limits, control rate.",
 )
+
+
+def robot_option(f: Any) -> Any:
+    """``--robot`` and ``--robot-spec``; load the robot with :func:`cli_robot`."""
+    f = robot_spec_option(f)
+    return click.option(
+        "--robot",
+        "robot_name",
+        required=True,
+        type=RobotName(),
+        help="Robot name (see `retempo robots`) or URDF/MJCF path.",
+    )(f)
+
+
+def cli_robot(name: str) -> Any:
+    """The robot ``name``, with the command's ``--robot-spec`` applied."""
+    from ..robot import load_robot
+
+    ctx = click.get_current_context(silent=True)
+    spec = None if ctx is None else ctx.find_root().meta.get(_SPEC_KEY, ctx.meta.get(_SPEC_KEY))
+    return load_robot(name, spec=spec)
 
 
 def source_trajectory(path: str, skeleton: str | None, fps: float | None, robot: Any) -> Any:
@@ -560,14 +591,13 @@ def prepare(
 ) -> tuple[Any, Any, Any, dict[str, Any]]:
     """Check the input arguments (cheaply), then load: (robot, source
     trajectory, source beats, target keyword arguments)."""
-    from ..robot import load_robot
 
     check_motion(motion, skeleton, fps)
     if beats_from is not None:
         check_registered("beat_sources", beats_from, "--beats-from")
     spec = _target_spec(speed, bpm, beats_file)
     source_bpm, source_grid = beats_spec(source_bpm, source_beats, "--source-bpm", "--source-beats")
-    robot = load_robot(robot_name)
+    robot = cli_robot(robot_name)
     check_renderable(robot, render_path)
     traj, mocap = source_trajectory(motion, skeleton, fps, robot)
     source = beats_of_source(traj, mocap, source_bpm, source_grid, beats_from)

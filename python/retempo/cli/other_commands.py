@@ -24,6 +24,7 @@ from .app import (
     check_mocap,
     check_outputs,
     check_renderable,
+    cli_robot,
     fps_option,
     load,
     main,
@@ -31,6 +32,7 @@ from .app import (
     plot_type,
     render_type,
     robot_option,
+    robot_spec_option,
     skeleton_option,
     summary_text,
 )
@@ -130,11 +132,10 @@ def demo(
 
 def _demo_scale(robot_name: str, n_beats: int, levels: int, out_dir: str, written: Written):
     from ..examples import robot_dance
-    from ..robot import load_robot
     from ..scaling.compare import compare
     from ..scaling.temporal import scale
 
-    robot = load_robot(robot_name)
+    robot = cli_robot(robot_name)
     traj, dance = robot_dance(robot, n_beats=n_beats)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -261,13 +262,62 @@ def keyposes(
         click.echo(f"wrote {plot_path}")
 
 
+def _check_robot(robot_name: str, png: str | None) -> None:
+    from .._optional import import_mujoco
+
+    robot = cli_robot(robot_name)
+    info = robot.summary()
+    lim = robot.limits
+    how = str(info["roles"])
+    found = {"tree": "found in the kinematic tree", "given": "given by the robot or spec"}
+    click.echo(f"{robot.name}: {info['joints']} joints, {info['upper_body']} upper body")
+    click.echo(f"  roles (upper body, segments): {found.get(how, 'guessed from ' + how)}")
+    click.echo(f"  control rate: {robot.control_rate:g} Hz ({info['control_rate_from']})")
+    click.echo(f"  limits from {info['limits_from']}")
+    mujoco = import_mujoco()
+    model = robot.model()
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    click.echo("  segments (length in the zero pose):")
+    for seg, (a, b) in sorted(robot.segments.items()):
+        ia, ib = (mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, x) for x in (a, b))
+        length = float(np.linalg.norm(data.xpos[ib] - data.xpos[ia])) if min(ia, ib) >= 0 else 0
+        click.echo(f"    {seg}: {a} -> {b} ({length:.3f} m)")
+    click.echo("  upper body: joint [lower, upper] rad, velocity rad/s, rest rad")
+    for j in robot.upper_body:
+        i = robot.joint_index(j)
+        click.echo(
+            f"    {j}: [{lim.lower[i]:.4g}, {lim.upper[i]:.4g}], {lim.velocity[i]:.4g},"
+            f" rest {robot.rest_pose[i]:.4g}"
+        )
+    if png:
+        from ..plot import robot_sketch
+
+        robot_sketch(robot, path=png)
+        click.echo(f"wrote {png}")
+
+
 @main.command("robots")
-def robots_cmd() -> None:
+@click.option(
+    "--check",
+    "check",
+    type=RobotName(),
+    help="Print what retempo found in this robot (segments, upper body, limits and "
+    "their sources) instead of the list.",
+)
+@click.option("--png", type=plot_type, help="With --check: draw the rest pose and segments.")
+@robot_spec_option
+def robots_cmd(check: str | None, png: str | None) -> None:
     """List installed robots (joints, control rate, where their limits come
-    from) and the loaders for robot files."""
+    from) and the loaders for robot files; or check one robot."""
     from .. import plugins
     from ..robot import load_robot, robots
 
+    if png and not check:
+        raise RetempoError("--png: needs --check ROBOT")
+    if check:
+        _check_robot(check, png)
+        return
     for name in robots():
         try:
             info = load_robot(name).summary()
@@ -302,7 +352,6 @@ def render_cmd(
 ) -> None:
     """Render a joint trajectory (.npz/.csv) on a robot to .mp4, .gif or .png."""
     from ..physics.rendering import render
-    from ..robot import load_robot
     from ..trajectory import JointTrajectory
 
     if Path(trajectory).suffix.lower() not in TRAJECTORY_SUFFIXES:
@@ -310,7 +359,7 @@ def render_cmd(
             f"{trajectory}: expected a trajectory ({', '.join(TRAJECTORY_SUFFIXES)})"
         )
     check_outputs(render=output)
-    robot = load_robot(robot_name)
+    robot = cli_robot(robot_name)
     check_renderable(robot, output)
     traj = JointTrajectory.load(trajectory)
     render(traj, robot, output, fps=fps, width=width, height=height)

@@ -18,6 +18,7 @@ from .app import (
     check_motion,
     check_outputs,
     check_renderable,
+    cli_robot,
     fps_option,
     main,
     motion_argument,
@@ -73,7 +74,6 @@ def perform_cmd(
     from .. import beats as beat_sources
     from .._io import write_json
     from ..perform import Performer, performance_report
-    from ..robot import load_robot
     from ..trajectory import JointTrajectory
 
     if (audio is None) == (beats_file is None):
@@ -81,7 +81,7 @@ def perform_cmd(
     check_motion(motion, skeleton, fps)
     check_outputs(output=output, report=report_path, render=render_path)
     source_bpm, source_grid = beats_spec(source_bpm, source_beats, "--source-bpm", "--source-beats")
-    robot = load_robot(robot_name)
+    robot = cli_robot(robot_name)
     check_renderable(robot, render_path)
     # The beats first: a bad audio file fails before any other work.
     if audio is not None:

@@ -38,15 +38,32 @@ def _call_loader(loader: Callable[..., Robot], path: Path, options: dict[str, An
     return loader(path, **options)
 
 
-def load_robot(name_or_path: str | os.PathLike[str] | Robot, **options: Any) -> Robot:
+def load_robot(
+    name_or_path: str | os.PathLike[str] | Robot,
+    *,
+    spec: str | os.PathLike[str] | None = None,
+    **options: Any,
+) -> Robot:
     """A robot by registered name (see :func:`robots`) or from a file.
 
     Args:
         name_or_path: A robot name (``"hrp2"``, ``"jvrc1"``, ...), a ``.urdf``
             path (needs the ``retempo-urdf`` plugin), an MJCF ``.xml`` path, or
-            a :class:`Robot` (returned as is).
+            a :class:`Robot` (returned as is, or with ``spec`` applied).
+        spec: A TOML robot spec file whose overrides (segments, torso, upper
+            body, rest pose, limits, control rate) are applied to the robot;
+            see :mod:`retempo.robot.spec`.
         **options: Passed to the robot factory or file loader.
     """
+    robot = _load_robot(name_or_path, options)
+    if spec is None:
+        return robot
+    from .spec import apply_spec
+
+    return apply_spec(robot, spec)
+
+
+def _load_robot(name_or_path: str | os.PathLike[str] | Robot, options: dict[str, Any]) -> Robot:
     if isinstance(name_or_path, Robot):
         if options:
             raise RetempoError("load_robot: options cannot be applied to an existing Robot")
