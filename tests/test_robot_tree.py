@@ -240,3 +240,39 @@ def test_every_named_robot_dances_within_its_limits(name, shared):
         assert worst > 10.0, f"{name} is now within 10 deg: take it out of _ABOVE_10_DEG"
         pytest.xfail(f"{name}: median arm-direction error {worst:.1f} deg (issue 16)")
     assert worst <= 10.0, errors
+
+
+# Robots that do not yet stand 10 s with the defaults (issue 16, item 5).
+_FALLS = {"icub"}
+
+
+@pytest.mark.parametrize("name", _named_robots())
+def test_every_named_robot_passes_the_conformance_kit_and_stands(name):
+    from retempo.testing import check_robot
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RobotWarning)
+        robot = load_robot(name)
+    check_robot(robot)
+    if name in _FALLS:
+        with pytest.raises(AssertionError, match="falls standing still"):
+            check_robot(robot, stand=10.0)
+        pytest.xfail(f"{name} falls standing still with the defaults (issue 16)")
+    check_robot(robot, stand=10.0)
+
+
+def test_the_conformance_kit_catches_a_broken_robot(tmp_path):
+    from retempo.testing import check_robot
+
+    robot = _load(tmp_path, nameless_humanoid())
+    broken = retempo.Robot(
+        robot.name,
+        robot.joint_names,
+        robot.limits,
+        upper_body=robot.upper_body,
+        control_rate=robot.control_rate,
+        segments={**robot.segments, "left_forearm": ("b54", "b55")},  # 0 m long
+        model_factory=robot.model,
+    )
+    with pytest.raises(AssertionError, match="segment left_forearm is 0.000 m long"):
+        check_robot(broken)

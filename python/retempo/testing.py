@@ -13,7 +13,9 @@ Strategies (they need ``hypothesis``, in the ``test`` extra):
   constant, stepped, ramped or jittered tempo.
 
 Checks: :func:`assert_within_limits` evaluates a :class:`retempo.ScaleResult`
-on a grid much denser than its output and asserts every limit.
+on a grid much denser than its output and asserts every limit;
+:func:`check_robot` is the conformance kit of a robot plugin (names, limits,
+segments, rest pose, compile, and optionally standing).
 
 Example::
 
@@ -48,6 +50,7 @@ except ModuleNotFoundError as exc:  # pragma: no cover - the test extra is insta
 
 __all__ = [
     "assert_within_limits",
+    "check_robot",
     "beat_grids",
     "dances",
     "joint_limits",
@@ -240,3 +243,53 @@ def assert_within_limits(result: Any, limits: JointLimits, density: int = 64) ->
     assert rep.max_velocity_ratio >= np.max(np.abs(v) / limits.velocity) * (1 - 1e-9)
     if limits.acceleration is not None:
         assert rep.max_acceleration_ratio >= np.max(np.abs(a) / limits.acceleration) * (1 - 1e-9)
+
+
+def check_robot(robot: Any, *, stand: float | None = None) -> None:
+    """Asserts that a robot (a :class:`retempo.Robot`, e.g. from a plugin
+    under test) is one retempo can use: unique joint names, limits ordered
+    with positive velocities, the upper body among its joints, a rest pose
+    inside the limits, a model that compiles and holds every joint, the four
+    arm segments on bodies of the model with human-like lengths, and, with
+    ``stand`` [s], that it stands that long in :func:`retempo.simulate` with
+    the defaults (the base does not fall).
+
+    A robot plugin's own tests call it::
+
+        def test_my_robot():
+            retempo.testing.check_robot(retempo.load_robot("my-robot"), stand=2.0)
+    """
+    from ._optional import import_mujoco
+    from .robot import REQUIRED_SEGMENTS, Robot
+
+    assert isinstance(robot, Robot), f"expected a retempo.Robot, got {type(robot).__name__}"
+    names = robot.joint_names
+    assert len(set(names)) == len(names), "joint names repeat"
+    lim = robot.limits
+    assert np.all(lim.lower <= lim.upper), "a lower limit is above its upper limit"
+    assert np.all(lim.velocity > 0) and np.all(np.isfinite(lim.velocity)), "velocity limits"
+    assert set(robot.upper_body) <= set(names), "upper body outside the joints"
+    assert robot.upper_body, "no upper-body joints: the scaler would drive nothing"
+    rest = np.asarray(robot.rest_pose)
+    assert np.all((rest >= lim.lower) & (rest <= lim.upper)), "rest pose outside the limits"
+    mujoco = import_mujoco()
+    model = robot.model()
+    for j in names:
+        assert mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j) >= 0, f"no joint {j!r}"
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    missing = [s for s in REQUIRED_SEGMENTS if s not in robot.segments]
+    assert not missing, f"missing segments {missing} (retargeting needs them)"
+    for seg in REQUIRED_SEGMENTS:
+        a, b = robot.segments[seg]
+        ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, x) for x in (a, b)]
+        assert min(ids) >= 0, f"segment {seg}: body {a if ids[0] < 0 else b!r} not in the model"
+        length = float(np.linalg.norm(data.xpos[ids[1]] - data.xpos[ids[0]]))
+        assert 0.02 <= length <= 1.0, f"segment {seg} is {length:.3f} m long"
+    if stand is not None:
+        from .physics import simulate
+
+        times = np.array([0.0, float(stand)])
+        still = JointTrajectory(np.tile(rest, (2, 1)), names, times=times)
+        result = simulate(still, robot)
+        assert not result.fell, f"{robot.name} falls standing still (at {result.fall_time} s)"

@@ -47,6 +47,8 @@ class Spec:
     """Licence of the robot's description, as the package's README for it says."""
     srdf: str | None = None
     """SRDF with a ``half_sitting`` group state, under ``robots``."""
+    mounted: bool = False
+    """An upper body on a fixed pedestal: loaded with ``floating_base=False``."""
 
 
 ROBOTS: dict[str, Spec] = {
@@ -77,6 +79,7 @@ ROBOTS: dict[str, Spec] = {
         "alex_description/urdf/alex_nub_hands.urdf",
         "Boardwalk Robotics Alex (upper body on a fixed pedestal, nub hands)",
         "CC-BY-NC-ND-4.0 (no commercial use)",
+        mounted=True,
     ),
     "simple_humanoid": Spec(
         "simple_humanoid_description/urdf/simple_humanoid.urdf",
@@ -157,6 +160,8 @@ def load(name: str, **options: Any) -> Robot:
             "sources": f"{PACKAGE} {importlib.metadata.version(PACKAGE)}: {spec.urdf}",
         },
     }
+    if spec.mounted:
+        settings["floating_base"] = False
     settings.update(options)
     if "rest_pose" not in settings:
         # The SRDF also names joints the reduced models fix or leave out.
