@@ -102,6 +102,7 @@ bench: install
 	$(PY) benches/bench_scale.py
 	$(PY) benches/bench_perform.py
 	$(PY) benches/bench_corpus.py
+	$(PY) benches/bench_robots.py
 
 clean:
 	rm -rf $(VENV) target

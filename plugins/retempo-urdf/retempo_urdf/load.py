@@ -147,6 +147,7 @@ def load_urdf(
         "effort": {j.name: j.effort for j in joints},
         "floating_base": floating_base and urdf.root_link != "world",
         "home_keyframe": "home",
+        "package_dirs": {str(k): str(v) for k, v in (package_dirs or {}).items()},
         "limits_from": f"the URDF's <limit> elements ({urdf.path.name})",
         "control_rate_from": (
             "retempo's default; a URDF states none" if control_rate is None else "given"
