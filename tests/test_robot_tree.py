@@ -145,6 +145,16 @@ def test_names_that_say_the_side_win_over_geometry(tmp_path):
     assert roles.arms["left"].shoulder == "b62"  # on the -y side, as its name says
 
 
+def test_two_arms_named_for_one_side_are_told_apart_by_geometry(tmp_path):
+    text = nameless_humanoid().replace('name="b50"', 'name="left_arm_a"')
+    text = text.replace('name="b60"', 'name="left_arm_b"')
+    robot = _load(tmp_path, text)
+    with pytest.warns(RobotWarning, match="both arms .* are named left; telling them apart"):
+        roles = find_roles(robot.model(), "twins")
+    assert roles.arms["left"].root == "left_arm_a"  # the one on +y
+    assert roles.arms["left"].side_from == "geometry"
+
+
 def test_a_robot_without_two_arms_falls_back_to_names(tmp_path):
     text = nameless_humanoid()
     start = text.index('<body name="b60"')

@@ -318,6 +318,17 @@ def find_roles(model: Any, name: str = "robot") -> Roles:
         left, right = (a, b) if tree.pos[a][1] > tree.pos[b][1] else (b, a)
         sides = {"left": left, "right": right}
         told = "geometry"
+        if named[a] and named[a] == named[b]:
+            import warnings
+
+            from .files import RobotWarning
+
+            warnings.warn(
+                f"{where}: both arms ({tree.names[a]!r}, {tree.names[b]!r}) are named "
+                f"{named[a]}; telling them apart by the side of y (left is +y)",
+                RobotWarning,
+                stacklevel=2,
+            )
     arm_tops = [tree.path(0, sides[s]) for s in ("left", "right")]
     common = [x for x in arm_tops[0] if x in arm_tops[1]]
     chest = common[-1] if common else tree.root
