@@ -103,6 +103,8 @@ class Roles:
     """Joints from the chest up to the head."""
     legs: list[str] = field(default_factory=list)
     """First body of each leg."""
+    neck_body: str | None = None
+    """Body of the first neck joint, or None without one."""
 
     @property
     def upper_body(self) -> list[str]:
@@ -111,6 +113,7 @@ class Roles:
 
     @property
     def segments(self) -> dict[str, tuple[str, str]]:
+        """``{segment: (proximal body, distal body)}`` as :attr:`retempo.Robot.segments`."""
         out: dict[str, tuple[str, str]] = {}
         for side, arm in self.arms.items():
             out[f"{side}_upper_arm"] = (arm.shoulder, arm.elbow)
@@ -118,9 +121,6 @@ class Roles:
         if self.neck_body is not None:
             out["torso"] = (self.root, self.neck_body)
         return out
-
-    neck_body: str | None = None
-    """Body of the first neck joint, or None without one."""
 
 
 class _Tree:
