@@ -473,8 +473,8 @@ def cli_robot(name: str) -> Any:
     from ..robot import load_robot
 
     ctx = click.get_current_context(silent=True)
-    spec = None if ctx is None else ctx.find_root().meta.get(_SPEC_KEY, ctx.meta.get(_SPEC_KEY))
-    return load_robot(name, spec=spec)
+    # Context.meta is one dictionary shared by a command and its group.
+    return load_robot(name, spec=None if ctx is None else ctx.meta.get(_SPEC_KEY))
 
 
 def source_trajectory(path: str, skeleton: str | None, fps: float | None, robot: Any) -> Any:

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import math
 import re
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -50,6 +51,7 @@ import numpy as np
 
 from .._optional import import_mujoco
 from ..errors import RetempoError
+from .files import RobotWarning
 
 LIMB_JOINTS = 3
 """Hinge joints a subtree needs to count as a limb (shoulder 2 + elbow)."""
@@ -319,10 +321,6 @@ def find_roles(model: Any, name: str = "robot") -> Roles:
         sides = {"left": left, "right": right}
         told = "geometry"
         if named[a] and named[a] == named[b]:
-            import warnings
-
-            from .files import RobotWarning
-
             warnings.warn(
                 f"{where}: both arms ({tree.names[a]!r}, {tree.names[b]!r}) are named "
                 f"{named[a]}; telling them apart by the side of y (left is +y)",
