@@ -252,10 +252,6 @@ def test_every_named_robot_dances_within_its_limits(name, shared):
     assert worst <= 10.0, errors
 
 
-# Robots that do not yet stand 10 s with the defaults (issue 16, item 5).
-_FALLS = {"icub"}
-
-
 @pytest.mark.parametrize("name", _named_robots())
 def test_every_named_robot_passes_the_conformance_kit_and_stands(name):
     from retempo.testing import check_robot
@@ -263,11 +259,6 @@ def test_every_named_robot_passes_the_conformance_kit_and_stands(name):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RobotWarning)
         robot = load_robot(name)
-    check_robot(robot)
-    if name in _FALLS:
-        with pytest.raises(AssertionError, match="falls standing still"):
-            check_robot(robot, stand=10.0)
-        pytest.xfail(f"{name} falls standing still with the defaults (issue 16)")
     check_robot(robot, stand=10.0)
 
 

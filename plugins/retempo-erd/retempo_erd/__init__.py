@@ -9,7 +9,7 @@
 - the upper body and the arm segments found from the kinematic tree
   (:func:`retempo.robot.find_roles`), with no table per robot;
 - the rest pose from the package's SRDF ``half_sitting`` state where it has
-  one (the legs bent as the robot stands), else the zero pose.
+  one the robot stands in (the legs bent as it stands), else the zero pose.
 
 Nothing is downloaded: a missing package is a :class:`retempo.RetempoError`
 that says what to install. Each robot keeps its own licence (listed in
@@ -70,10 +70,12 @@ ROBOTS: dict[str, Spec] = {
         "romeo_description/srdf/romeo.srdf",
     ),
     "icub": Spec(
+        # No SRDF rest pose: its half_sitting rolls both feet the same way
+        # (ankle and hip roll -0.087 and +0.087 on both legs) and the robot
+        # falls within 2 s in simulate; the zero pose stands.
         "icub_description/robots/icub_reduced.urdf",
         "IIT iCub (reduced: no hands or eyes)",
         "CC-BY-SA-4.0",
-        "icub_description/srdf/icub.srdf",
     ),
     "alex": Spec(
         "alex_description/urdf/alex_nub_hands.urdf",
