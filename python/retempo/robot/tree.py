@@ -311,7 +311,6 @@ def find_roles(model: Any, name: str = "robot") -> Roles:
             "segments= and upper_body= or a robot spec"
         )
     _, a, b = max(pairs)
-    sides = {}
     named = {c: _side_by_name(tree, tree.subtree(c)) for c in (a, b)}
     if named[a] and named[b] and named[a] != named[b]:
         sides = {named[a]: a, named[b]: b}
