@@ -312,8 +312,10 @@ def find_roles(model: Any, name: str = "robot") -> Roles:
         )
     _, a, b = max(pairs)
     named = {c: _side_by_name(tree, tree.subtree(c)) for c in (a, b)}
-    if named[a] and named[b] and named[a] != named[b]:
-        sides = {named[a]: a, named[b]: b}
+    side_a, side_b = named[a], named[b]
+    sides: dict[str, int]
+    if side_a and side_b and side_a != side_b:
+        sides = {side_a: a, side_b: b}
         told = "names"
     else:
         left, right = (a, b) if tree.pos[a][1] > tree.pos[b][1] else (b, a)
